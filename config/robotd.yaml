@@ -1,0 +1,48 @@
+# robotd configuration. Every key is optional; the defaults are the paper's robot
+# (../docs/config.md lists each key). Check a file with: robotd check-config FILE
+robot:
+  name: rover                 # Zenoh keys are robotd/<name>/...
+
+geometry:
+  wheel_radius_m: 0.033       # 6.6 cm wheels
+  track_m: 0.175              # left-right wheel distance
+  wheelbase_m: 0.15           # front-rear axle distance
+  wheels: [FL, FR, RR, RL]    # this order in every array and message
+
+encoders:
+  counts_per_rev: 1920        # 16 pulses x 4 edges x 120:1 gearbox
+  pins: {FL: [5, 6], FR: [13, 19], RR: [26, 16], RL: [20, 21]}   # BCM (A, B)
+  invert: {FL: false, FR: false, RR: false, RL: false}
+  glitch_filter_us: 0
+
+motors:
+  driver: pwm2                # pwm2: (forward, backward) PWM; phase_enable: (phase, enable)
+  pins: {FL: [4, 17], FR: [27, 22], RR: [23, 24], RL: [25, 12]}
+  invert: {FL: false, FR: false, RR: false, RL: false}
+  pwm_frequency_hz: 1000
+
+control:
+  rate_hz: 10
+  setpoint_rad_s: 6.54        # 200 counts per 0.1 s, 21.6 cm/s forward
+
+filter:
+  kind: ukf
+  compare: [kf]
+  initial_covariance: 5.0     # scalar = times identity; list = diagonal; or a full matrix
+  process_noise: 0.5          # per step at the nominal rate
+  measurement_noise: 0.5
+  sigma_points: {alpha: 0.1, beta: 2.0, kappa: 0.0}
+
+zenoh:
+  mode: peer
+  listen: []
+  connect: []
+  multicast_scouting: true
+  # config_file: /etc/robotd/zenoh.json5   # TLS, user/password, access control
+
+hardware:
+  pin_factory: auto           # auto | pigpio | lgpio | mock
+
+commands:
+  enabled: false              # commands that move motors are off by default on hardware
+  twist: {enabled: false, timeout_s: 0.5}

@@ -1,0 +1,85 @@
+"""The ``robotd`` command line: one entry point, a subcommand per job.
+
+Each subcommand lives in its own module exposing ``configure(parser)`` (arguments only,
+no heavy imports) and ``main(args) -> int``. Errors reach the user as one line each:
+``robotd: <what is wrong>``; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from robotd import __version__
+from robotd.errors import ConfigError, RobotdError
+
+#: (name, module, one-line help), in the order ``robotd --help`` lists them.
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("run", "robotd.daemon", "run the daemon on the robot's GPIO (the systemd service)"),
+    ("sim", "robotd.daemon", "run the daemon on the simulated robot (laptop demo)"),
+    ("check-config", "robotd.cmd_config", "validate a config file; exit 2 listing every problem"),
+    ("stop-motors", "robotd.motors", "zero every motor pin (systemd ExecStopPost)"),
+    ("watch", "robotd.laptop.watch", "live view of robots on the network"),
+    ("trial", "robotd.laptop.trial", "run the paper's 10 s trial on a robot and record it"),
+    ("record", "robotd.laptop.record", "record a robot's topics to an MCAP file"),
+    ("replay", "robotd.laptop.replay", "re-run KF and UKF offline on a recording"),
+    ("plot", "robotd.laptop.plot", "draw the paper's figures for a recording"),
+    ("campaign", "robotd.study.campaign", "run many simulated trials over the five roads"),
+    ("analyze", "robotd.study.analyze", "ANOVA, RMSE, NEES and figures for runs"),
+)
+
+
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only the `selected` subcommand's module is imported (fast start-up)."""
+    parser = argparse.ArgumentParser(
+        prog="robotd",
+        description="On-robot body-velocity estimation (KF/UKF) from four wheel encoders.",
+    )
+    parser.add_argument("--version", action="version", version=f"robotd {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module, help_ in COMMANDS:
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.set_defaults(_module=module, _command=name)
+        if name == selected:
+            mod = importlib.import_module(module)
+            mod.configure(p, name)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    names = {c[0] for c in COMMANDS}
+    selected = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(selected if selected in names else None)
+    args = parser.parse_args(argv)
+    if not getattr(args, "_module", None):
+        parser.print_help()
+        return 2
+    debug = bool(args.debug)
+    try:
+        mod = importlib.import_module(args._module)
+        return int(mod.main(args) or 0)
+    except ConfigError as e:
+        for line in e.problems:
+            print(f"robotd: {line}", file=sys.stderr)
+        return e.exit_code
+    except RobotdError as e:
+        if debug:
+            raise
+        print(f"robotd: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception as e:  # last line of defence: no traceback reaches a user
+        if debug:
+            raise
+        print(
+            f"robotd: internal error: {type(e).__name__}: {e} (rerun with --debug for details)",
+            file=sys.stderr,
+        )
+        return 1

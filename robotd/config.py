@@ -1,0 +1,637 @@
+"""Configuration: YAML into frozen, typed dataclasses whose defaults are the paper's robot.
+
+Every problem in a file is collected and reported as one line
+``<source>: <dotted.key>: <what is wrong>``; nothing starts on a bad config.
+
+Units are in the key names (``_m``, ``_s``, ``_hz``, ``_rad_s``). Wheel order is
+``geometry.wheels`` everywhere (default FL, FR, RR, RL).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import re
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+import yaml
+
+from robotd.errors import ConfigError
+
+#: A noise or covariance setting: scalar (times identity), list (diagonal) or full matrix.
+MatrixSpec = Union[float, tuple[float, ...], tuple[tuple[float, ...], ...]]
+
+FILTER_KINDS = ("ukf", "kf")
+PIN_FACTORIES = ("auto", "pigpio", "lgpio", "mock")
+MOTOR_DRIVERS = ("pwm2", "phase_enable")
+ZENOH_MODES = ("peer", "client", "router")
+ROADS = ("normal", "ice", "sand", "blocked", "grid")
+
+_ENDPOINT_RE = re.compile(
+    r"^(?P<proto>tcp|udp|tls|quic|ws|unixsock-stream|unixpipe|serial|vsock)/(?P<addr>[^#?]+)"
+    r"(?P<rest>[?#].*)?$"
+)
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")
+
+
+def _check(fn: Callable[[Any], str | None]) -> dict[str, Any]:
+    return {"check": fn}
+
+
+def positive(v: Any) -> str | None:
+    return None if v > 0 else f"must be > 0, got {v!r}"
+
+
+def non_negative(v: Any) -> str | None:
+    return None if v >= 0 else f"must be >= 0, got {v!r}"
+
+
+def unit_interval(v: Any) -> str | None:
+    return None if 0 <= v <= 1 else f"must be in [0, 1], got {v!r}"
+
+
+def one_of(options: tuple[str, ...]) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        if v in options:
+            return None
+        hint = difflib.get_close_matches(str(v), options, n=1)
+        extra = f" (did you mean {hint[0]!r}?)" if hint else ""
+        return f"must be one of {', '.join(options)}; got {v!r}{extra}"
+
+    return check
+
+
+def endpoint_problem(ep: str) -> str | None:
+    """Why `ep` is not a Zenoh endpoint such as ``tcp/127.0.0.1:7447``, or None."""
+    m = _ENDPOINT_RE.match(ep)
+    if not m:
+        return (
+            f"{ep!r} is not a Zenoh endpoint; expected <protocol>/<address>, e.g. tcp/192.168.1.10:7447"
+        )
+    proto, addr = m.group("proto"), m.group("addr")
+    if proto in ("tcp", "udp", "tls", "quic", "ws"):
+        host, sep, port = addr.rpartition(":")
+        if not sep or not host:
+            return f"{ep!r} needs host:port after {proto}/"
+        if host.startswith("[") != host.endswith("]"):
+            return f"{ep!r} has an unbalanced [ipv6] host"
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            return f"{ep!r} has port {port!r}; expected 0-65535"
+    return None
+
+
+def endpoints(v: tuple[str, ...]) -> str | None:
+    for ep in v:
+        p = endpoint_problem(ep)
+        if p:
+            return p
+    return None
+
+
+def robot_name(v: str) -> str | None:
+    if _NAME_RE.match(v) and "/" not in v and "*" not in v and "$" not in v:
+        return None
+    return f"must be 1-64 characters of letters, digits, '_', '-', '.'; got {v!r}"
+
+
+# --------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Identity; ``name`` is the Zenoh key chunk ``robotd/<name>/...``."""
+
+    name: str = field(default="rover", metadata=_check(robot_name))
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """Wheel layout of the paper's robot (section 5): four fixed standard wheels at (+-a, +-b)."""
+
+    wheel_radius_m: float = field(default=0.033, metadata=_check(positive))
+    track_m: float = field(default=0.175, metadata=_check(positive))
+    wheelbase_m: float = field(default=0.15, metadata=_check(positive))
+    wheels: tuple[str, ...] = ("FL", "FR", "RR", "RL")
+
+
+@dataclass(frozen=True)
+class EncodersConfig:
+    """Quadrature encoders, one per wheel; ``pins`` are BCM numbers (A, B)."""
+
+    counts_per_rev: int = field(default=1920, metadata=_check(positive))
+    pins: dict[str, tuple[int, ...]] = field(
+        default_factory=lambda: {"FL": (5, 6), "FR": (13, 19), "RR": (26, 16), "RL": (20, 21)}
+    )
+    invert: dict[str, bool] = field(
+        default_factory=lambda: {"FL": False, "FR": False, "RR": False, "RL": False}
+    )
+    #: Edges closer than this after the previous edge on the same channel are ignored (0 = off).
+    glitch_filter_us: int = field(default=0, metadata=_check(non_negative))
+
+
+@dataclass(frozen=True)
+class MotorsConfig:
+    """Motor drivers: ``pwm2`` = (forward, backward) PWM pins; ``phase_enable`` = (phase, enable)."""
+
+    driver: str = field(default="pwm2", metadata=_check(one_of(MOTOR_DRIVERS)))
+    pins: dict[str, tuple[int, ...]] = field(
+        default_factory=lambda: {"FL": (4, 17), "FR": (27, 22), "RR": (23, 24), "RL": (25, 12)}
+    )
+    invert: dict[str, bool] = field(
+        default_factory=lambda: {"FL": False, "FR": False, "RR": False, "RL": False}
+    )
+    pwm_frequency_hz: float = field(default=1000.0, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The per-wheel PI speed loop (duty = ff*setpoint + kp*e + ki*integral(e))."""
+
+    rate_hz: float = field(default=10.0, metadata=_check(positive))
+    setpoint_rad_s: float = 6.54
+    kp: float = field(default=0.05, metadata=_check(non_negative))
+    ki: float = field(default=0.4, metadata=_check(non_negative))
+    #: Feedforward in duty per rad/s (about 1 / no-load speed at full duty).
+    feedforward: float = field(default=0.08, metadata=_check(non_negative))
+    duty_limit: float = field(default=1.0, metadata=_check(unit_interval))
+
+
+@dataclass(frozen=True)
+class SigmaPointsConfig:
+    """Van der Merwe scaled sigma points (section 4.4.1)."""
+
+    alpha: float = field(default=0.1, metadata=_check(positive))
+    beta: float = field(default=2.0, metadata=_check(non_negative))
+    kappa: float = 0.0
+
+
+@dataclass(frozen=True)
+class GatingConfig:
+    """Chi-square gating of outliers on the innovation (NIS); off by default."""
+
+    enabled: bool = False
+    #: NIS above this is rejected (default: chi-square 4 dof, 99.9%).
+    nis_threshold: float = field(default=18.467, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The paper's Bayes filters (sections 4.3-4.4): x = [vx, vy, wz], F = I, H from geometry."""
+
+    kind: str = field(default="ukf", metadata=_check(one_of(FILTER_KINDS)))
+    compare: tuple[str, ...] = ("kf",)
+    initial_covariance: MatrixSpec = 5.0
+    #: Q per step at the nominal rate; the daemon scales it by measured dt / nominal dt.
+    process_noise: MatrixSpec = 0.5
+    measurement_noise: MatrixSpec = 0.5
+    sigma_points: SigmaPointsConfig = field(default_factory=SigmaPointsConfig)
+    gating: GatingConfig = field(default_factory=GatingConfig)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """The primary kind first, then every compared kind, without repeats."""
+        out = [self.kind]
+        out += [k for k in self.compare if k not in out]
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """Transport. ``config_file`` (JSON5) is loaded first; the keys here are applied over it."""
+
+    mode: str = field(default="peer", metadata=_check(one_of(ZENOH_MODES)))
+    listen: tuple[str, ...] = field(default=(), metadata=_check(endpoints))
+    connect: tuple[str, ...] = field(default=(), metadata=_check(endpoints))
+    multicast_scouting: bool = True
+    config_file: str | None = None
+
+
+@dataclass(frozen=True)
+class HardwareConfig:
+    """GPIO backend: auto picks pigpio when pigpiod answers, else lgpio."""
+
+    pin_factory: str = field(default="auto", metadata=_check(one_of(PIN_FACTORIES)))
+    pigpio_host: str = "localhost"
+    pigpio_port: int = field(default=8888, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class TwistConfig:
+    """``cmd/twist`` {vx, wz} through the inverse kinematics; zeroed after ``timeout_s``."""
+
+    enabled: bool = False
+    timeout_s: float = field(default=0.5, metadata=_check(positive))
+    max_vx_m_s: float = field(default=0.5, metadata=_check(positive))
+    max_wz_rad_s: float = field(default=3.0, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class CommandsConfig:
+    """Commands that move motors (trial, twist) are off by default; ``cmd/stop`` always works."""
+
+    enabled: bool = False
+    twist: TwistConfig = field(default_factory=TwistConfig)
+    max_payload_bytes: int = field(default=4096, metadata=_check(positive))
+    max_trial_duration_s: float = field(default=600.0, metadata=_check(positive))
+    max_setpoint_rad_s: float = field(default=15.0, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Conditions that zero every motor within one control period."""
+
+    #: Duty above this with no counts for ``stall_timeout_s`` latches a stall fault.
+    stall_duty: float = field(default=0.2, metadata=_check(unit_interval))
+    stall_timeout_s: float = field(default=0.5, metadata=_check(positive))
+    #: A control period later than this beyond its deadline stops the motors.
+    max_overrun_s: float = field(default=0.25, metadata=_check(positive))
+    #: Illegal quadrature transitions per second per wheel above this latch a fault.
+    max_illegal_per_s: float = field(default=20.0, metadata=_check(positive))
+    #: Measured speed opposite to the commanded duty for this long latches a sign fault.
+    sign_mismatch_timeout_s: float = field(default=0.5, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated robot behind MockFactory pins (``robotd sim``, campaigns)."""
+
+    road: str = field(default="normal", metadata=_check(one_of(ROADS)))
+    seed: int = 0
+    duration_s: float = field(default=10.0, metadata=_check(positive))
+    #: Physics sub-steps per control period (edges are timed within each).
+    substeps: int = field(default=20, metadata=_check(positive))
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole effective configuration of one robotd process."""
+
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    encoders: EncodersConfig = field(default_factory=EncodersConfig)
+    motors: MotorsConfig = field(default_factory=MotorsConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    commands: CommandsConfig = field(default_factory=CommandsConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    @property
+    def period_s(self) -> float:
+        """Nominal control period in seconds."""
+        return 1.0 / self.control.rate_hz
+
+    @property
+    def n_wheels(self) -> int:
+        return len(self.geometry.wheels)
+
+
+# --------------------------------------------------------------------------------------
+# Matrices
+# --------------------------------------------------------------------------------------
+
+
+def matrix(spec: MatrixSpec, n: int) -> np.ndarray:
+    """The n x n matrix a noise setting stands for (scalar*I, diag(list) or the full matrix)."""
+    if isinstance(spec, (int, float)):
+        return float(spec) * np.eye(n)
+    arr = np.asarray(spec, dtype=float)
+    if arr.ndim == 1:
+        return np.diag(arr)
+    return arr.copy()
+
+
+def _matrix_problem(spec: Any, n: int) -> str | None:
+    if isinstance(spec, bool):
+        return f"must be a number, a list of {n} numbers or a {n}x{n} matrix, got {spec!r}"
+    if isinstance(spec, (int, float)):
+        if not math.isfinite(spec):
+            return f"must be finite, got {spec!r}"
+        return None if spec > 0 else f"must be > 0, got {spec!r}"
+    if not isinstance(spec, (list, tuple)) or not spec:
+        return f"must be a number, a list of {n} numbers or a {n}x{n} matrix, got {spec!r}"
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in spec):
+        if len(spec) != n:
+            return f"diagonal must have {n} entries, got {len(spec)}"
+        if not all(math.isfinite(v) for v in spec):
+            return f"must be finite, got {list(spec)!r}"
+        if min(spec) <= 0:
+            return f"diagonal entries must be > 0, got {list(spec)!r}"
+        return None
+    rows = spec
+    if not all(
+        isinstance(r, (list, tuple))
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+        for r in rows
+    ):
+        return f"must be a number, a list of {n} numbers or a {n}x{n} matrix, got {spec!r}"
+    if len(rows) != n or any(len(r) != n for r in rows):
+        return f"matrix must be {n}x{n}"
+    arr = np.asarray(rows, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        return "matrix entries must be finite"
+    if not np.allclose(arr, arr.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(arr).max()))):
+        return "matrix must be symmetric"
+    if float(np.linalg.eigvalsh(arr).min()) <= 0:
+        return "matrix must be positive definite"
+    return None
+
+
+# --------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------
+
+
+def _type_name(tp: Any) -> str:
+    names = {str: "a string", int: "an integer", float: "a number", bool: "true or false"}
+    return names.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+class _Loader:
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self.problems: list[str] = []
+
+    def problem(self, key: str, what: str) -> None:
+        self.problems.append(f"{self.source}: {key}: {what}" if key else f"{self.source}: {what}")
+
+    def scalar(self, key: str, tp: Any, v: Any) -> tuple[bool, Any]:
+        if tp is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                self.problem(key, f"must be a number, got {v!r}")
+                return False, None
+            if not math.isfinite(v):
+                self.problem(key, f"must be finite, got {v!r}")
+                return False, None
+            return True, float(v)
+        if tp is int:
+            if isinstance(v, bool) or not isinstance(v, int):
+                if isinstance(v, float) and v.is_integer():
+                    return True, int(v)
+                self.problem(key, f"must be an integer, got {v!r}")
+                return False, None
+            return True, v
+        if tp is bool:
+            if not isinstance(v, bool):
+                self.problem(key, f"must be true or false, got {v!r}")
+                return False, None
+            return True, v
+        if tp is str:
+            if not isinstance(v, str) or not v:
+                self.problem(key, f"must be a non-empty string, got {v!r}")
+                return False, None
+            return True, v
+        raise TypeError(tp)  # pragma: no cover - a programming error in a section
+
+    def value(self, key: str, tp: Any, v: Any) -> tuple[bool, Any]:
+        origin = typing.get_origin(tp)
+        args = typing.get_args(tp)
+        if tp is MatrixSpec or (origin is Union and float in args and len(args) == 3):
+            return True, v  # checked with the right size in _cross_checks
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(v, Mapping):
+                self.problem(key, f"must be a mapping of keys, got {v!r}")
+                return False, None
+            return True, self.section(key, tp, v)
+        if origin in (Union, types.UnionType) and type(None) in args:
+            if v is None:
+                return True, None
+            inner = next(a for a in args if a is not type(None))
+            return self.value(key, inner, v)
+        if origin is tuple:
+            if not isinstance(v, (list, tuple)):
+                self.problem(key, f"must be a list, got {v!r}")
+                return False, None
+            inner = args[0]
+            out = []
+            ok = True
+            for i, item in enumerate(v):
+                good, conv = self.scalar(f"{key}[{i}]", inner, item)
+                ok &= good
+                out.append(conv)
+            return ok, tuple(out)
+        if origin is dict:
+            if not isinstance(v, Mapping):
+                self.problem(key, f"must be a mapping of wheel names, got {v!r}")
+                return False, None
+            inner = args[1]
+            out_d: dict[str, Any] = {}
+            ok = True
+            for k, item in v.items():
+                good, conv = self.value(f"{key}.{k}", inner, item)
+                ok &= good
+                out_d[str(k)] = conv
+            return ok, out_d
+        return self.scalar(key, tp, v)
+
+    def section(self, prefix: str, cls: Any, raw: Mapping[str, Any]) -> Any:
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        hints = typing.get_type_hints(cls)
+        kwargs: dict[str, Any] = {}
+        for k in raw:
+            if k not in fields:
+                key = f"{prefix}.{k}" if prefix else str(k)
+                hint = difflib.get_close_matches(str(k), list(fields), n=1)
+                extra = f" (did you mean {prefix + '.' if prefix else ''}{hint[0]}?)" if hint else ""
+                self.problem(key, f"unknown key{extra}")
+        for name, f in fields.items():
+            if name not in raw:
+                continue
+            key = f"{prefix}.{name}" if prefix else name
+            given = raw[name]
+            if (
+                typing.get_origin(hints[name]) is dict
+                and isinstance(given, Mapping)
+                and f.default_factory is not dataclasses.MISSING
+            ):
+                default = f.default_factory()
+                if set(given) <= set(default):  # one wheel changed: keep the others
+                    given = {**default, **given}
+            ok, conv = self.value(key, hints[name], given)
+            if not ok:
+                continue
+            check = f.metadata.get("check")
+            if check is not None and conv is not None:
+                what = check(conv)
+                if what:
+                    self.problem(key, what)
+                    continue
+            kwargs[name] = conv
+        return cls(**kwargs)
+
+
+def _cross_checks(cfg: Config, ld: _Loader) -> None:
+    wheels = cfg.geometry.wheels
+    n = len(wheels)
+    if n < 2:
+        ld.problem("geometry.wheels", f"needs at least 2 wheels, got {list(wheels)!r}")
+    if len(set(wheels)) != n:
+        ld.problem("geometry.wheels", f"wheel names must be unique, got {list(wheels)!r}")
+    for sect, mapping, width in (
+        ("encoders.pins", cfg.encoders.pins, 2),
+        ("motors.pins", cfg.motors.pins, 2),
+        ("encoders.invert", cfg.encoders.invert, None),
+        ("motors.invert", cfg.motors.invert, None),
+    ):
+        missing = [w for w in wheels if w not in mapping]
+        extra = [w for w in mapping if w not in wheels]
+        if missing:
+            ld.problem(sect, f"missing wheel(s) {', '.join(missing)}")
+        for w in extra:
+            hint = difflib.get_close_matches(w, wheels, n=1)
+            ld.problem(
+                f"{sect}.{w}",
+                f"not a wheel of geometry.wheels{f' (did you mean {hint[0]}?)' if hint else ''}",
+            )
+        if width is not None:
+            for w, pins in mapping.items():
+                if len(pins) != width:  # type: ignore[arg-type]
+                    ld.problem(f"{sect}.{w}", f"must list {width} BCM pins, got {list(pins)!r}")  # type: ignore[call-overload]
+                for p in pins:  # type: ignore[union-attr]
+                    if not 0 <= p <= 27:
+                        ld.problem(f"{sect}.{w}", f"BCM pin {p} out of range 0-27")
+    used: dict[int, str] = {}
+    for sect, mapping in (("encoders.pins", cfg.encoders.pins), ("motors.pins", cfg.motors.pins)):
+        for w, pins in mapping.items():
+            for p in pins:
+                here = f"{sect}.{w}"
+                if p in used:
+                    ld.problem(here, f"GPIO {p} is already used by {used[p]}")
+                else:
+                    used[p] = here
+    for k in cfg.filter.compare:
+        if k not in FILTER_KINDS:
+            hint = difflib.get_close_matches(k, FILTER_KINDS, n=1)
+            ld.problem(
+                "filter.compare",
+                f"unknown filter kind {k!r}; known: {', '.join(FILTER_KINDS)}"
+                + (f" (did you mean {hint[0]!r}?)" if hint else ""),
+            )
+    for name, size in (("initial_covariance", 3), ("process_noise", 3), ("measurement_noise", n)):
+        what = _matrix_problem(getattr(cfg.filter, name), size)
+        if what:
+            ld.problem(f"filter.{name}", what)
+    if not math.isfinite(cfg.control.setpoint_rad_s):
+        ld.problem("control.setpoint_rad_s", "must be finite")
+    if cfg.zenoh.config_file is not None and not Path(cfg.zenoh.config_file).is_file():
+        ld.problem("zenoh.config_file", f"no such file {cfg.zenoh.config_file!r}")
+
+
+def _freeze_matrices(raw: dict[str, Any]) -> None:
+    filt = raw.get("filter")
+    if not isinstance(filt, dict):
+        return
+    for name in ("initial_covariance", "process_noise", "measurement_noise"):
+        v = filt.get(name)
+        if isinstance(v, list):
+            filt[name] = tuple(tuple(r) if isinstance(r, list) else r for r in v)
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str], source: str = "--set") -> None:
+    """Apply ``dotted.key=value`` strings (values parsed as YAML) onto a raw config dict."""
+    problems = []
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            problems.append(f"{source}: {item!r}: expected dotted.key=value")
+            continue
+        try:
+            value = yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            value = text
+        node = raw
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                problems.append(f"{source}: {key}: {part!r} is not a section")
+                break
+            node = child
+        else:
+            node[parts[-1]] = value
+    if problems:
+        raise ConfigError(problems)
+
+
+def from_dict(
+    raw: Mapping[str, Any] | None, *, source: str = "<config>", overrides: list[str] | None = None
+) -> Config:
+    """Validate a raw mapping (YAML or JSON shaped) into a Config, or raise ConfigError."""
+    data: dict[str, Any] = _deepcopy(dict(raw or {}))
+    if overrides:
+        apply_overrides(data, overrides)
+    _freeze_matrices(data)
+    ld = _Loader(source)
+    cfg = ld.section("", Config, data)
+    _cross_checks(cfg, ld)  # keys that failed above kept their defaults
+    if ld.problems:
+        raise ConfigError(ld.problems)
+    return typing.cast(Config, cfg)
+
+
+def _deepcopy(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return {k: _deepcopy(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_deepcopy(x) for x in v]
+    return v
+
+
+def load(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Load a YAML file (None = the built-in defaults) and apply ``--set`` overrides."""
+    if path is None:
+        return from_dict({}, source="<defaults>", overrides=overrides)
+    p = Path(path)
+    source = str(p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError([f"{source}: no such file"]) from None
+    except IsADirectoryError:
+        raise ConfigError([f"{source}: is a directory, expected a YAML file"]) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError([f"{source}: cannot read: {e}"]) from None
+    if not text.strip():
+        raise ConfigError([f"{source}: the file is empty; expected a YAML mapping of sections"])
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        what = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError([f"{source}: YAML syntax error: {where}{what}"]) from None
+    if raw is None:
+        raise ConfigError([f"{source}: the file has no settings; expected a YAML mapping"])
+    if not isinstance(raw, dict):
+        raise ConfigError([f"{source}: expected a YAML mapping of sections, got {type(raw).__name__}"])
+    return from_dict(raw, source=source, overrides=overrides)
+
+
+def to_dict(cfg: Any) -> Any:
+    """The config as plain JSON-able data (tuples as lists), defaults filled in."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, dict):
+        return {k: to_dict(v) for k, v in cfg.items()}
+    if isinstance(cfg, (list, tuple)):
+        return [to_dict(v) for v in cfg]
+    return cfg
+
+
+def replace(cfg: Config, overrides: list[str], source: str = "--set") -> Config:
+    """A new Config with ``dotted.key=value`` overrides applied and validated."""
+    return from_dict(to_dict(cfg), source=source, overrides=overrides)

@@ -1,0 +1,108 @@
+"""One run's arrays (a simulated campaign run or a recorded trial) and their .npz files.
+
+A `RunRecord` is what campaigns write, what `robotd analyze` reads, and what a recorded
+MCAP trial is converted into; all arrays are over ``steps`` control periods in the wheel
+order of ``config["geometry"]["wheels"]``.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotd.errors import InputError
+
+FORMAT = "robotd.run/1"
+
+
+@dataclass
+class EstimateArrays:
+    """One filter's outputs over a run: posterior mean [vx, vy, wz], covariance, NIS, log-lik."""
+
+    mean: np.ndarray  # (steps, 3)
+    cov: np.ndarray  # (steps, 3, 3)
+    nis: np.ndarray  # (steps,)
+    loglik: np.ndarray  # (steps,)
+
+
+@dataclass
+class RunRecord:
+    """Arrays of one run; `truth`/`pose` exist only for simulated runs."""
+
+    t_s: np.ndarray  # (steps,) seconds since the run started
+    dt_s: np.ndarray  # (steps,) measured period
+    speeds: np.ndarray  # (steps, n) rad/s
+    counts: np.ndarray  # (steps, n) cumulative counts
+    setpoint: np.ndarray  # (steps, n) rad/s
+    duty: np.ndarray  # (steps, n) in [-1, 1]
+    raw: np.ndarray  # (steps, 3) eq. 16, "no filter"
+    estimates: dict[str, EstimateArrays] = field(default_factory=dict)
+    truth: np.ndarray | None = None  # (steps, 3) true [vx, vy, wz], body frame
+    pose: np.ndarray | None = None  # (steps, 3) true [x, y, theta], world frame
+    config: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @property
+    def wheels(self) -> list[str]:
+        return list(self.config.get("geometry", {}).get("wheels", ["FL", "FR", "RR", "RL"]))
+
+
+_ARRAYS = ("t_s", "dt_s", "speeds", "counts", "setpoint", "duty", "raw")
+
+
+def save_npz(run: RunRecord, path: str | Path) -> Path:
+    """Write `run` to one compressed .npz (arrays plus JSON config/meta)."""
+    p = Path(path)
+    data: dict[str, Any] = {k: getattr(run, k) for k in _ARRAYS}
+    for kind, est in run.estimates.items():
+        for part in ("mean", "cov", "nis", "loglik"):
+            data[f"est.{kind}.{part}"] = getattr(est, part)
+    if run.truth is not None:
+        data["truth"] = run.truth
+    if run.pose is not None:
+        data["pose"] = run.pose
+    header = {"format": FORMAT, "config": run.config, "meta": run.meta}
+    data["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    tmp = p.with_name(p.name + ".part")
+    with tmp.open("wb") as fh:
+        np.savez_compressed(fh, **data)
+    tmp.replace(p)
+    return p
+
+
+def load_npz(path: str | Path) -> RunRecord:
+    """Read a file written by `save_npz`; InputError names what is wrong otherwise."""
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            files = set(z.files)
+            if "header" not in files:
+                raise InputError(f"{p}: not a robotd run file (no header)")
+            header = json.loads(bytes(z["header"]).decode())
+            if header.get("format") != FORMAT:
+                raise InputError(f"{p}: unsupported run format {header.get('format')!r}")
+            arrays = {k: z[k] for k in _ARRAYS}
+            kinds = sorted({f.split(".")[1] for f in files if f.startswith("est.")})
+            estimates = {
+                k: EstimateArrays(*(z[f"est.{k}.{part}"] for part in ("mean", "cov", "nis", "loglik")))
+                for k in kinds
+            }
+            truth = z["truth"] if "truth" in files else None
+            pose = z["pose"] if "pose" in files else None
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as e:
+        raise InputError(f"{p}: not a readable robotd run file ({e})") from None
+    return RunRecord(
+        **arrays, estimates=estimates, truth=truth, pose=pose,
+        config=header.get("config", {}), meta=header.get("meta", {}),
+    )
