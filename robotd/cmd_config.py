@@ -10,10 +10,19 @@ from robotd import config
 
 def configure(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("path", help="YAML config file to check")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="dotted.key=value override, validated like the file (repeatable)")
-    p.add_argument("--print", action="store_true", dest="print_config",
-                   help="print the effective config (defaults filled in) as JSON")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="dotted.key=value override, validated like the file (repeatable)",
+    )
+    p.add_argument(
+        "--print",
+        action="store_true",
+        dest="print_config",
+        help="print the effective config (defaults filled in) as JSON",
+    )
 
 
 def main(args: argparse.Namespace) -> int:

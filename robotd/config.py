@@ -26,7 +26,7 @@ import yaml
 from robotd.errors import ConfigError
 
 #: A noise or covariance setting: scalar (times identity), list (diagonal) or full matrix.
-MatrixSpec = Union[float, tuple[float, ...], tuple[tuple[float, ...], ...]]
+MatrixSpec = float | tuple[float, ...] | tuple[tuple[float, ...], ...]
 
 FILTER_KINDS = ("ukf", "kf")
 PIN_FACTORIES = ("auto", "pigpio", "lgpio", "mock")
@@ -72,9 +72,7 @@ def endpoint_problem(ep: str) -> str | None:
     """Why `ep` is not a Zenoh endpoint such as ``tcp/127.0.0.1:7447``, or None."""
     m = _ENDPOINT_RE.match(ep)
     if not m:
-        return (
-            f"{ep!r} is not a Zenoh endpoint; expected <protocol>/<address>, e.g. tcp/192.168.1.10:7447"
-        )
+        return f"{ep!r} is not a Zenoh endpoint; expected <protocol>/<address>, e.g. tcp/192.168.1.10:7447"
     proto, addr = m.group("proto"), m.group("addr")
     if proto in ("tcp", "udp", "tls", "quic", "ws"):
         host, sep, port = addr.rpartition(":")
@@ -443,7 +441,9 @@ class _Loader:
             if k not in fields:
                 key = f"{prefix}.{k}" if prefix else str(k)
                 hint = difflib.get_close_matches(str(k), list(fields), n=1)
-                extra = f" (did you mean {prefix + '.' if prefix else ''}{hint[0]}?)" if hint else ""
+                extra = (
+                    f" (did you mean {prefix + '.' if prefix else ''}{hint[0]}?)" if hint else ""
+                )
                 self.problem(key, f"unknown key{extra}")
         for name, f in fields.items():
             if name not in raw:
@@ -478,29 +478,33 @@ def _cross_checks(cfg: Config, ld: _Loader) -> None:
         ld.problem("geometry.wheels", f"needs at least 2 wheels, got {list(wheels)!r}")
     if len(set(wheels)) != n:
         ld.problem("geometry.wheels", f"wheel names must be unique, got {list(wheels)!r}")
-    for sect, mapping, width in (
-        ("encoders.pins", cfg.encoders.pins, 2),
-        ("motors.pins", cfg.motors.pins, 2),
-        ("encoders.invert", cfg.encoders.invert, None),
-        ("motors.invert", cfg.motors.invert, None),
-    ):
-        missing = [w for w in wheels if w not in mapping]
-        extra = [w for w in mapping if w not in wheels]
+    pin_maps: dict[str, dict[str, tuple[int, ...]]] = {
+        "encoders.pins": cfg.encoders.pins,
+        "motors.pins": cfg.motors.pins,
+    }
+    flag_maps: dict[str, dict[str, bool]] = {
+        "encoders.invert": cfg.encoders.invert,
+        "motors.invert": cfg.motors.invert,
+    }
+    wheel_keys = {k: list(v) for k, v in pin_maps.items()} | {
+        k: list(v) for k, v in flag_maps.items()
+    }
+    for sect, keys in wheel_keys.items():
+        missing = [w for w in wheels if w not in keys]
         if missing:
             ld.problem(sect, f"missing wheel(s) {', '.join(missing)}")
-        for w in extra:
-            hint = difflib.get_close_matches(w, wheels, n=1)
-            ld.problem(
-                f"{sect}.{w}",
-                f"not a wheel of geometry.wheels{f' (did you mean {hint[0]}?)' if hint else ''}",
-            )
-        if width is not None:
-            for w, pins in mapping.items():
-                if len(pins) != width:  # type: ignore[arg-type]
-                    ld.problem(f"{sect}.{w}", f"must list {width} BCM pins, got {list(pins)!r}")  # type: ignore[call-overload]
-                for p in pins:  # type: ignore[union-attr]
-                    if not 0 <= p <= 27:
-                        ld.problem(f"{sect}.{w}", f"BCM pin {p} out of range 0-27")
+        for w in keys:
+            if w not in wheels:
+                hint = difflib.get_close_matches(w, wheels, n=1)
+                extra = f" (did you mean {hint[0]}?)" if hint else ""
+                ld.problem(f"{sect}.{w}", f"not a wheel of geometry.wheels{extra}")
+    for sect, pmap in pin_maps.items():
+        for w, pins in pmap.items():
+            if len(pins) != 2:
+                ld.problem(f"{sect}.{w}", f"must list 2 BCM pins, got {list(pins)!r}")
+            for p in pins:
+                if not 0 <= p <= 27:
+                    ld.problem(f"{sect}.{w}", f"BCM pin {p} out of range 0-27")
     used: dict[int, str] = {}
     for sect, mapping in (("encoders.pins", cfg.encoders.pins), ("motors.pins", cfg.motors.pins)):
         for w, pins in mapping.items():
@@ -617,7 +621,9 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None) -> 
     if raw is None:
         raise ConfigError([f"{source}: the file has no settings; expected a YAML mapping"])
     if not isinstance(raw, dict):
-        raise ConfigError([f"{source}: expected a YAML mapping of sections, got {type(raw).__name__}"])
+        raise ConfigError(
+            [f"{source}: expected a YAML mapping of sections, got {type(raw).__name__}"]
+        )
     return from_dict(raw, source=source, overrides=overrides)
 
 

@@ -93,7 +93,9 @@ def load_npz(path: str | Path) -> RunRecord:
             arrays = {k: z[k] for k in _ARRAYS}
             kinds = sorted({f.split(".")[1] for f in files if f.startswith("est.")})
             estimates = {
-                k: EstimateArrays(*(z[f"est.{k}.{part}"] for part in ("mean", "cov", "nis", "loglik")))
+                k: EstimateArrays(
+                    *(z[f"est.{k}.{part}"] for part in ("mean", "cov", "nis", "loglik"))
+                )
                 for k in kinds
             }
             truth = z["truth"] if "truth" in files else None
@@ -103,6 +105,10 @@ def load_npz(path: str | Path) -> RunRecord:
     except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as e:
         raise InputError(f"{p}: not a readable robotd run file ({e})") from None
     return RunRecord(
-        **arrays, estimates=estimates, truth=truth, pose=pose,
-        config=header.get("config", {}), meta=header.get("meta", {}),
+        **arrays,
+        estimates=estimates,
+        truth=truth,
+        pose=pose,
+        config=header.get("config", {}),
+        meta=header.get("meta", {}),
     )
