@@ -1,0 +1,1 @@
+"""robotd benchmarks: run them all with `python -m benchmarks`."""
