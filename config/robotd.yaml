@@ -37,7 +37,7 @@ zenoh:
   mode: peer
   listen: []
   connect: []
-  multicast_scouting: true
+  multicast_scouting: null     # null: on unless endpoints are given; true/false to force
   # config_file: /etc/robotd/zenoh.json5   # TLS, user/password, access control
 
 hardware:

@@ -209,7 +209,8 @@ class ZenohConfig:
     mode: str = field(default="peer", metadata=_check(one_of(ZENOH_MODES)))
     listen: tuple[str, ...] = field(default=(), metadata=_check(endpoints))
     connect: tuple[str, ...] = field(default=(), metadata=_check(endpoints))
-    multicast_scouting: bool = True
+    #: null = on unless explicit endpoints are given (config or --listen/--connect).
+    multicast_scouting: bool | None = None
     config_file: str | None = None
 
 

@@ -1,0 +1,142 @@
+"""Zenoh session set-up shared by the daemon and the laptop tools (docs/daemon.md, docs/security.md).
+
+`zenoh_config` turns the ``zenoh`` config section (plus ``--listen``/``--connect`` from the
+command line) into a ``zenoh.Config``: the JSON5 ``config_file`` first when there is one,
+then robotd's keys over it. Multicast scouting follows ``zenoh.multicast_scouting``; left
+unset (null), it is on unless explicit endpoints are given, so a laptop on the same LAN
+finds the robot by itself while tests and pinned deployments stay on their endpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+from robotd.config import ZenohConfig, endpoint_problem
+from robotd.errors import ConfigError, RobotdError
+
+if TYPE_CHECKING:
+    import zenoh
+
+
+def settings(
+    zcfg: ZenohConfig, *, listen: Sequence[str] = (), connect: Sequence[str] = ()
+) -> dict[str, Any]:
+    """The JSON5 paths robotd sets (``"listen/endpoints"`` -> list, ...), pure.
+
+    Endpoints from the command line come after the config's; either list replaces the
+    config file's list for that direction only when non-empty.
+    """
+    for ep in (*listen, *connect):
+        p = endpoint_problem(ep)
+        if p:
+            raise ConfigError([f"--listen/--connect: {p}"])
+    lst = list(dict.fromkeys([*zcfg.listen, *listen]))
+    con = list(dict.fromkeys([*zcfg.connect, *connect]))
+    out: dict[str, Any] = {"mode": zcfg.mode}
+    if lst:
+        out["listen/endpoints"] = lst
+    if con:
+        out["connect/endpoints"] = con
+    multicast = zcfg.multicast_scouting
+    if multicast is None and (lst or con):
+        multicast = False
+    if multicast is not None:
+        out["scouting/multicast/enabled"] = bool(multicast)
+    return out
+
+
+def zenoh_config(
+    zcfg: ZenohConfig, *, listen: Sequence[str] = (), connect: Sequence[str] = ()
+) -> zenoh.Config:
+    """A ``zenoh.Config`` from the ``zenoh`` section and extra endpoints; ConfigError if Zenoh refuses."""
+    import zenoh
+
+    values = settings(zcfg, listen=listen, connect=connect)
+    source = zcfg.config_file
+    try:
+        if source is None:
+            tree: dict[str, Any] = {}
+            for path, v in values.items():
+                node = tree
+                *parents, last = path.split("/")
+                for p in parents:
+                    node = node.setdefault(p, {})
+                node[last] = v
+            return zenoh.Config.from_json5(json.dumps(tree))
+        conf = zenoh.Config.from_file(source)
+    except zenoh.ZError as e:
+        where = f"zenoh.config_file ({source})" if source else "zenoh"
+        raise ConfigError([f"{where}: Zenoh rejected the configuration: {e}"]) from None
+    for path, v in values.items():
+        try:
+            conf.insert_json5(path, json.dumps(v))
+        except zenoh.ZError as e:
+            raise ConfigError([f"zenoh: cannot set {path} over {source}: {e}"]) from None
+    return conf
+
+
+def _endpoint(text: str) -> str:
+    p = endpoint_problem(text)
+    if p:
+        raise argparse.ArgumentTypeError(p)
+    return text
+
+
+def add_endpoint_args(parser: argparse.ArgumentParser) -> None:
+    """Add repeatable ``--listen ENDPOINT`` and ``--connect ENDPOINT`` (zenoh-python style)."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument(
+        "--listen",
+        "-l",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        type=_endpoint,
+        help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; turns multicast "
+        "scouting off unless zenoh.multicast_scouting is set)",
+    )
+    g.add_argument(
+        "--connect",
+        "-e",
+        metavar="ENDPOINT",
+        action="append",
+        default=[],
+        type=_endpoint,
+        help="Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; turns "
+        "multicast scouting off unless zenoh.multicast_scouting is set)",
+    )
+
+
+def endpoints_from_args(args: argparse.Namespace) -> tuple[list[str], list[str]]:
+    """(listen, connect) lists from arguments added by `add_endpoint_args`."""
+    return list(getattr(args, "listen", None) or []), list(getattr(args, "connect", None) or [])
+
+
+def open_session(
+    zcfg: ZenohConfig, *, listen: Sequence[str] = (), connect: Sequence[str] = ()
+) -> zenoh.Session:
+    """Open a Zenoh session (use as ``with open_session(...) as session``); RobotdError on failure."""
+    import zenoh
+
+    conf = zenoh_config(zcfg, listen=listen, connect=connect)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        eps = ", ".join([*zcfg.listen, *listen]) or "the default endpoints"
+        raise RobotdError(f"zenoh: cannot open a session (listening on {eps}): {e}") from None
+
+
+def wait_matching(publisher: Any, timeout_s: float, poll_s: float = 0.01) -> bool:
+    """Wait until some subscriber matches `publisher` (Zenoh drops puts made before); True if one does."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = publisher.matching_status
+        if bool(getattr(st, "matching", st)):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(poll_s)
