@@ -1,0 +1,115 @@
+"""The per-wheel PI speed loop: ``duty = ff*setpoint + kp*e + ki*integral(e)``.
+
+`pi_step` is pure (no I/O, no clock): time enters as ``dt_s``. Speeds are wheel
+speeds in rad/s, duties are in [-duty_limit, duty_limit] (1 = full PWM forward).
+
+Anti-windup is conditional integration: the error is integrated only when doing so
+does not drive an already saturated output further into saturation, and the
+integral term alone is clamped to +-duty_limit. So a stalled or saturated wheel
+never makes the integrator run away, and the output comes off the limit as soon as
+the error changes sign.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from robotd.config import ControlConfig
+
+
+@dataclass(frozen=True)
+class PIGains:
+    """Gains of one wheel's loop: kp in duty per rad/s, ki in duty per rad, ff in duty per rad/s."""
+
+    kp: float = 0.05
+    ki: float = 0.4
+    feedforward: float = 0.08
+    duty_limit: float = 1.0
+
+    @classmethod
+    def from_config(cls, control: ControlConfig) -> PIGains:
+        return cls(control.kp, control.ki, control.feedforward, control.duty_limit)
+
+
+@dataclass(frozen=True)
+class PIState:
+    """Integrated speed error in rad (the integral of rad/s over seconds)."""
+
+    integral: float = 0.0
+
+
+def _clamp(x: float, lim: float) -> float:
+    return -lim if x < -lim else lim if x > lim else x
+
+
+def pi_step(
+    gains: PIGains,
+    state: PIState,
+    setpoint: float,
+    measured: float,
+    dt_s: float,
+    *,
+    freeze: bool = False,
+) -> tuple[float, PIState]:
+    """One PI update: (duty, new state) for wheel speeds `setpoint`, `measured` in rad/s.
+
+    ``dt_s <= 0`` (or not finite) integrates nothing; ``freeze=True`` holds the integrator
+    (used while a wheel's speed has the wrong sign). Non-finite setpoint or measurement
+    gives duty 0 and leaves the state unchanged.
+    """
+    lim = gains.duty_limit
+    if not (math.isfinite(setpoint) and math.isfinite(measured)):
+        return 0.0, state
+    e = setpoint - measured
+    base = gains.feedforward * setpoint + gains.kp * e
+    integral = state.integral
+    if not freeze and math.isfinite(dt_s) and dt_s > 0 and gains.ki > 0:
+        trial = integral + e * dt_s
+        # Clamp the integral term alone to the output range.
+        bound = lim / gains.ki
+        trial = _clamp(trial, bound)
+        u_trial = base + gains.ki * trial
+        saturated_same_way = (u_trial > lim and e > 0) or (u_trial < -lim and e < 0)
+        if not saturated_same_way:
+            integral = trial
+    duty = _clamp(base + gains.ki * integral, lim)
+    return duty, PIState(integral)
+
+
+class WheelController:
+    """Stateful wrapper around `pi_step` for one wheel."""
+
+    def __init__(self, gains: PIGains) -> None:
+        self.gains = gains
+        self.state = PIState()
+
+    def step(self, setpoint: float, measured: float, dt_s: float, *, freeze: bool = False) -> float:
+        """Duty for this period (see `pi_step`)."""
+        duty, self.state = pi_step(self.gains, self.state, setpoint, measured, dt_s, freeze=freeze)
+        return duty
+
+    def reset(self) -> None:
+        """Forget the integral (on stop, fault or a new command)."""
+        self.state = PIState()
+
+
+def controllers(gains: PIGains, n: int) -> list[WheelController]:
+    """`n` independent wheel controllers with the same gains."""
+    return [WheelController(gains) for _ in range(n)]
+
+
+def step_all(
+    ctrls: Sequence[WheelController],
+    setpoints: Sequence[float],
+    measured: Sequence[float],
+    dt_s: float,
+    freeze: Sequence[bool] | None = None,
+) -> list[float]:
+    """Duties for every wheel."""
+    fz = freeze if freeze is not None else [False] * len(ctrls)
+    return [
+        c.step(float(s), float(m), dt_s, freeze=bool(f))
+        for c, s, m, f in zip(ctrls, setpoints, measured, fz, strict=True)
+    ]
