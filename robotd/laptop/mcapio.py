@@ -1,0 +1,521 @@
+"""The recording format: MCAP with one JSON-schema channel per Zenoh key.
+
+A recording is an MCAP file (profile ``robotd``) that opens in Foxglove as it is:
+
+* one channel per Zenoh key (``robotd/<robot>/wheels`` ...), message encoding ``json``,
+  schema encoding ``jsonschema`` (inferred from the first message on the channel);
+  ``log_time`` is the laptop's wall clock at receipt (ns since the Unix epoch),
+  ``publish_time`` the Zenoh timestamp of the sample when it has one;
+* a metadata record ``robotd.recording`` (format, label, tool, start time);
+* one metadata record ``robotd.config`` per robot (the effective config as JSON);
+* optional further ``robotd.<name>`` metadata records (values JSON-encoded), e.g. the
+  trial's result written at its end.
+
+The writer finishes a chunk and flushes the file at least every ``flush_interval_s``, so a
+recorder killed with SIGKILL leaves a readable file that lacks at most the last interval;
+the reader streams the file and stops at a missing summary or a truncated last record.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from robotd.errors import InputError
+
+FORMAT = "robotd.recording/1"
+PROFILE = "robotd"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: Metadata record names.
+META_RECORDING = "robotd.recording"
+META_CONFIG = "robotd.config"
+#: Larger records than this are treated as corruption (a recording's records are small).
+_RECORD_LIMIT_BYTES = 256 * 2**20
+
+
+def json_schema_of(example: Any) -> dict[str, Any]:
+    """A JSON schema (draft 2020-12 subset) describing `example`'s shape, for Foxglove."""
+    if isinstance(example, bool):
+        return {"type": "boolean"}
+    if isinstance(example, int):
+        return {"type": "integer"}
+    if isinstance(example, float):
+        return {"type": "number"}
+    if isinstance(example, str):
+        return {"type": "string"}
+    if example is None:
+        return {"type": "null"}
+    if isinstance(example, Mapping):
+        return {
+            "type": "object",
+            "properties": {str(k): json_schema_of(v) for k, v in example.items()},
+        }
+    if isinstance(example, (list, tuple)):
+        items = json_schema_of(example[0]) if example else {}
+        if isinstance(example, (list, tuple)) and items.get("type") == "integer":
+            # a list that starts with an int may hold floats later (speeds, counts)
+            items = {"type": "number"}
+        return {"type": "array", "items": items}
+    return {}
+
+
+def _jsonable_meta(data: Mapping[str, Any]) -> dict[str, str]:
+    """MCAP metadata values are strings: keep strings, JSON-encode the rest."""
+    return {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
+
+
+# --------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------
+
+
+class McapRecorder:
+    """Writes one recording; thread-safe (`write` may be called from any one thread at a time).
+
+    Zenoh callbacks should not call `write` directly (it does file I/O); queue the samples and
+    write them from one thread, calling `maybe_flush(now_s)` regularly.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        label: str | None = None,
+        tool: str = "robotd record",
+        info: Mapping[str, Any] | None = None,
+        flush_interval_s: float = 0.5,
+        chunk_size: int = 256 * 1024,
+    ) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.flush_interval_s = flush_interval_s
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh: IO[bytes] = self.path.open("wb")
+        except OSError as e:
+            raise InputError(f"{self.path}: cannot write a recording here: {e}") from None
+        self._lock = threading.Lock()
+        self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library="robotd")
+        self._channels: dict[str, int] = {}
+        self._counts: dict[str, int] = {}
+        self._last_flush_s = time.monotonic()
+        self._closed = False
+        self.dropped = 0  # payloads that were not JSON objects
+        meta: dict[str, Any] = {
+            "format": FORMAT,
+            "label": label or "",
+            "tool": tool,
+            "started_ns": time.time_ns(),
+        }
+        meta.update(info or {})
+        self._writer.add_metadata(META_RECORDING, _jsonable_meta(meta))
+        self.flush()
+
+    # -- content --------------------------------------------------------------------
+
+    def add_config(self, robot: str, config: Mapping[str, Any]) -> None:
+        """Store `robot`'s effective config (``config.to_dict`` shaped)."""
+        self.add_metadata(META_CONFIG, {"robot": robot, "config": json.dumps(config)})
+
+    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """A metadata record; non-string values are JSON-encoded. Flushed at once."""
+        with self._lock:
+            self._check_open()
+            self._writer.add_metadata(name, _jsonable_meta(data))
+            self._flush_locked()
+
+    def write(
+        self,
+        topic: str,
+        payload: bytes | str | Mapping[str, Any],
+        *,
+        log_time_ns: int | None = None,
+        publish_time_ns: int | None = None,
+    ) -> bool:
+        """Append one message on channel `topic`; False (and counted) if it is not a JSON object."""
+        if isinstance(payload, Mapping):
+            obj: Any = payload
+            data = json.dumps(payload, separators=(",", ":")).encode()
+        else:
+            data = payload.encode() if isinstance(payload, str) else bytes(payload)
+            try:
+                obj = json.loads(data)
+            except (ValueError, UnicodeDecodeError):
+                obj = None
+        if not isinstance(obj, dict):
+            self.dropped += 1
+            return False
+        log_ns = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        pub_ns = log_ns if publish_time_ns is None else int(publish_time_ns)
+        with self._lock:
+            self._check_open()
+            cid = self._channels.get(topic)
+            if cid is None:
+                cid = self._register(topic, obj)
+            seq = self._counts[topic] = self._counts[topic] + 1
+            self._writer.add_message(
+                cid, log_time=log_ns, data=data, publish_time=pub_ns, sequence=seq
+            )
+        return True
+
+    def _register(self, topic: str, example: dict[str, Any]) -> int:
+        name = example.get("schema") if isinstance(example.get("schema"), str) else topic
+        schema = json_schema_of(example)
+        schema["title"] = str(name)
+        sid = self._writer.register_schema(
+            name=str(name), encoding="jsonschema", data=json.dumps(schema).encode()
+        )
+        cid = int(
+            self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        )
+        self._channels[topic] = cid
+        self._counts[topic] = 0
+        return cid
+
+    # -- flushing -------------------------------------------------------------------
+
+    @property
+    def message_count(self) -> int:
+        return sum(self._counts.values())
+
+    @property
+    def topic_counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def maybe_flush(self, now_s: float | None = None) -> bool:
+        """Flush if `flush_interval_s` has passed since the last flush (monotonic seconds)."""
+        now = time.monotonic() if now_s is None else now_s
+        if now - self._last_flush_s < self.flush_interval_s:
+            return False
+        self.flush(now)
+        return True
+
+    def flush(self, now_s: float | None = None) -> None:
+        """End the open chunk and push everything to the OS (survives SIGKILL, not power loss)."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+        self._last_flush_s = time.monotonic() if now_s is None else now_s
+
+    def _flush_locked(self) -> None:
+        self._writer.flush()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"{self.path}: recorder already closed")
+
+    def close(self) -> None:
+        """Write the summary and footer (the file is then indexed); idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                self._writer.finish()
+            finally:
+                self._fh.close()
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class RecordedMessage:
+    """One message as recorded; `data` is the decoded JSON object."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: dict[str, Any]
+
+
+@dataclass
+class Recording:
+    """A recording read back: per-topic messages in file order, configs per robot, label."""
+
+    path: Path
+    topics: dict[str, list[RecordedMessage]] = field(default_factory=dict)
+    configs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    label: str = ""
+    #: Decoded ``robotd.*`` metadata records by name (the last of each name wins).
+    info: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: True when the footer was read (the recorder closed the file cleanly).
+    complete: bool = False
+    #: Why reading stopped early (a truncated tail), or None.
+    truncated: str | None = None
+    bad_messages: int = 0
+
+    @property
+    def robots(self) -> list[str]:
+        """Robot names, from the keys ``robotd/<robot>/...`` and the stored configs."""
+        names = set(self.configs)
+        for topic in self.topics:
+            parts = topic.split("/")
+            if len(parts) >= 3 and parts[0] == "robotd":
+                names.add(parts[1])
+        return sorted(names)
+
+    def messages(self, robot: str, leaf: str) -> list[RecordedMessage]:
+        """Messages on ``robotd/<robot>/<leaf>`` ([] if none)."""
+        return self.topics.get(f"robotd/{robot}/{leaf}", [])
+
+    def robot(self, name: str | None = None) -> str:
+        """`name` if recorded, else the only robot; InputError names the choices otherwise."""
+        robots = self.robots
+        if name is not None:
+            if name not in robots:
+                raise InputError(
+                    f"{self.path}: no robot {name!r} in this recording "
+                    f"(robots: {', '.join(robots) or 'none'})"
+                )
+            return name
+        if not robots:
+            raise InputError(f"{self.path}: the recording holds no robot's messages")
+        if len(robots) > 1:
+            raise InputError(
+                f"{self.path}: the recording holds several robots ({', '.join(robots)}); "
+                "choose one with --robot"
+            )
+        return robots[0]
+
+
+def _open_for_reading(path: Path) -> IO[bytes]:
+    try:
+        fh = path.open("rb")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, expected an MCAP recording") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read: {e}") from None
+    head = fh.read(len(MCAP_MAGIC))
+    if not head:
+        fh.close()
+        raise InputError(f"{path}: the file is empty; expected an MCAP recording")
+    if head != MCAP_MAGIC:
+        fh.close()
+        raise InputError(
+            f"{path}: not an MCAP file (it does not start with the MCAP magic); "
+            "expected a recording made by robotd record or robotd trial"
+        )
+    fh.seek(0)
+    return fh
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording, tolerating a missing summary/footer and a truncated last record.
+
+    InputError (one line) for a missing, empty, foreign or unreadable file.
+    """
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    p = Path(path)
+    rec = Recording(path=p)
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    saw_header = False
+    fh = _open_for_reading(p)
+    try:
+        reader = StreamReader(fh, validate_crcs=True, record_size_limit=_RECORD_LIMIT_BYTES)
+        records = reader.records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception as e:  # a torn tail: struct/zstd/CRC/EOF errors
+                rec.truncated = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                break
+            saw_header = True
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                if ch is None or ch.message_encoding != "json":
+                    rec.bad_messages += 1
+                    continue
+                try:
+                    data = json.loads(record.data)
+                except (ValueError, UnicodeDecodeError):
+                    rec.bad_messages += 1
+                    continue
+                if not isinstance(data, dict):
+                    rec.bad_messages += 1
+                    continue
+                rec.topics.setdefault(ch.topic, []).append(
+                    RecordedMessage(ch.topic, record.log_time, record.publish_time, data)
+                )
+            elif isinstance(record, Metadata):
+                _take_metadata(rec, record.name, dict(record.metadata))
+            elif isinstance(record, Footer):
+                rec.complete = True
+    finally:
+        fh.close()
+    if not saw_header:
+        raise InputError(f"{p}: truncated MCAP file with no readable records")
+    if META_RECORDING not in rec.info:
+        raise InputError(
+            f"{p}: an MCAP file but not a robotd recording (no {META_RECORDING} metadata)"
+        )
+    fmt = rec.info[META_RECORDING].get("format")
+    if fmt != FORMAT:
+        raise InputError(f"{p}: unsupported recording format {fmt!r}; expected {FORMAT!r}")
+    rec.label = str(rec.info[META_RECORDING].get("label") or "")
+    return rec
+
+
+def _take_metadata(rec: Recording, name: str, raw: dict[str, str]) -> None:
+    if not name.startswith("robotd."):
+        return
+    data: dict[str, Any] = {}
+    for k, v in raw.items():
+        try:
+            data[k] = json.loads(v)
+        except ValueError:
+            data[k] = v
+    if name == META_CONFIG:
+        robot, cfg = raw.get("robot"), data.get("config")
+        if isinstance(robot, str) and isinstance(cfg, dict):
+            rec.configs[robot] = cfg
+        return
+    if name == META_RECORDING:
+        data["label"] = raw.get("label", "")  # keep the label a string
+    rec.info[name] = data
+
+
+# --------------------------------------------------------------------------------------
+# Recording -> RunRecord
+# --------------------------------------------------------------------------------------
+
+#: Metadata record the trial tool writes at the end of each trial.
+META_TRIAL = "robotd.trial"
+
+
+def wheel_segments(msgs: list[RecordedMessage]) -> list[list[dict[str, Any]]]:
+    """Valid ``robotd.wheels/1`` messages split where ``seq`` goes back (a daemon restart)."""
+    from robotd import messages
+
+    segments: list[list[dict[str, Any]]] = []
+    last = -1
+    for m in msgs:
+        try:
+            w = messages.decode(json.dumps(m.data).encode(), messages.SCHEMA_WHEELS)
+        except InputError:
+            continue
+        if not segments or w["seq"] <= last:
+            if segments and w["seq"] == last:
+                continue  # a duplicate
+            segments.append([])
+        segments[-1].append(w)
+        last = w["seq"]
+    return segments
+
+
+def to_run_record(
+    rec: Recording, robot: str | None = None, *, window: bool = True
+) -> Any:  # -> robotd.runs.RunRecord
+    """The robot's recorded run as a `RunRecord` (what ``robotd analyze`` reads).
+
+    Arrays are over the wheels samples of the last daemon start in the file; with `window`
+    and a ``robotd.trial`` record, only the trial's samples (``first_seq``..``last_seq``).
+    Estimates are matched to samples by ``seq`` (NaN where one was lost); ``raw`` is the
+    primary filter's eq. 16 field. ``t_s`` counts from the first sample's ``stamp``.
+    """
+    import numpy as np
+
+    from robotd import messages
+    from robotd.runs import EstimateArrays, RunRecord
+
+    name = rec.robot(robot)
+    segments = wheel_segments(rec.messages(name, messages.WHEELS))
+    if not segments:
+        raise InputError(f"{rec.path}: no wheels messages from robot {name!r}")
+    wheels = segments[-1]
+    trial = rec.info.get(META_TRIAL, {})
+    meta: dict[str, Any] = {
+        "source": "recording",
+        "path": str(rec.path),
+        "robot": name,
+        "label": rec.label,
+        "road": rec.label,
+        "complete": rec.complete,
+        "truncated": rec.truncated,
+        "restarts": len(segments) - 1,
+    }
+    if window and trial.get("robot") == name and isinstance(trial.get("first_seq"), int):
+        lo, hi = int(trial["first_seq"]), int(trial.get("last_seq", 2**62))
+        wheels = [w for w in wheels if lo <= w["seq"] <= hi]
+        meta["trial"] = trial
+        if not wheels:
+            raise InputError(f"{rec.path}: none of the trial's wheels samples were recorded")
+    seqs = [w["seq"] for w in wheels]
+    index = {s: i for i, s in enumerate(seqs)}
+    meta["first_seq"], meta["last_seq"] = seqs[0], seqs[-1]
+    meta["gaps"] = int(seqs[-1] - seqs[0] + 1 - len(seqs))
+    meta["seqs"] = seqs
+    steps = len(wheels)
+    start_stamp = wheels[0]["stamp"]
+    cfg = rec.configs.get(name, {})
+    kinds_cfg = cfg.get("filter", {}) if isinstance(cfg.get("filter"), dict) else {}
+    primary = kinds_cfg.get("kind")
+    estimates: dict[str, EstimateArrays] = {}
+    raw = np.full((steps, 3), np.nan)
+    prefix = f"robotd/{name}/{messages.ESTIMATE}/"
+    kinds = sorted(t[len(prefix) :] for t in rec.topics if t.startswith(prefix))
+    if primary in kinds:
+        kinds = [primary] + [k for k in kinds if k != primary]
+    for kind in kinds:
+        mean = np.full((steps, 3), np.nan)
+        cov = np.full((steps, 3, 3), np.nan)
+        nis = np.full(steps, np.nan)
+        loglik = np.full(steps, np.nan)
+        seg_first = segments[-1][0]["seq"]
+        last = -1
+        for m in rec.topics[prefix + kind]:
+            try:
+                e = messages.decode(json.dumps(m.data).encode(), messages.SCHEMA_ESTIMATE)
+            except InputError:
+                continue
+            if e["seq"] < last:  # an earlier daemon start: start over
+                mean[:], cov[:], nis[:], loglik[:] = np.nan, np.nan, np.nan, np.nan
+            last = e["seq"]
+            i = index.get(e["seq"])
+            if i is None or e["seq"] < seg_first:
+                continue
+            mean[i] = e["mean"]
+            cov[i] = e["cov"]
+            nis[i] = np.nan if e["nis"] is None else e["nis"]
+            loglik[i] = np.nan if e["loglik"] is None else e["loglik"]
+            if kind == kinds[0]:
+                raw[i] = e["raw"]
+        estimates[kind] = EstimateArrays(mean=mean, cov=cov, nis=nis, loglik=loglik)
+    return RunRecord(
+        t_s=np.array([w["stamp"] - start_stamp for w in wheels], dtype=float),
+        dt_s=np.array([w["dt"] for w in wheels], dtype=float),
+        speeds=np.array([w["speed"] for w in wheels], dtype=float),
+        counts=np.array([w["counts"] for w in wheels], dtype=float),
+        setpoint=np.array([w["setpoint"] for w in wheels], dtype=float),
+        duty=np.array([w["duty"] for w in wheels], dtype=float),
+        raw=raw,
+        estimates=estimates,
+        config=cfg,
+        meta=meta,
+    )
