@@ -1,0 +1,254 @@
+"""robotd.study.analyze: ANOVA against scipy, RMSE/NEES with known answers, the whole analysis."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from robotd import config
+from robotd.cli import main as cli_main
+from robotd.runs import EstimateArrays, RunRecord, save_npz
+from robotd.study import analyze
+
+R_M = 0.033
+B_M = 0.175 / 2
+
+
+def make_run(
+    road: str,
+    index: int,
+    *,
+    steps: int = 100,
+    kf_offset: tuple[float, float, float] = (0.01, 0.0, 0.02),
+    kf_sd: tuple[float, float, float] = (0.01, 1.0, 0.02),
+    ukf_sd: tuple[float, float, float] = (0.001, 1.0, 0.002),
+    raw_vx_err: float = 0.03,
+    rr_bias: float = 0.3,
+    truth: bool = True,
+) -> RunRecord:
+    """A run with known errors: estimates = truth + fixed offsets, covariances fixed diagonals."""
+    rng = np.random.default_rng(1000 + index)
+    t = 0.1 * np.arange(1, steps + 1)
+    true = np.zeros((steps, 3))
+    true[:, 0] = 0.2 + 0.005 * np.sin(t)
+    true[:, 2] = 0.05 * np.sin(0.5 * t)
+    left = (true[:, 0] - B_M * true[:, 2]) / R_M
+    right = (true[:, 0] + B_M * true[:, 2]) / R_M
+    speeds = np.stack([left, right, right, left], axis=1) + 0.05 * rng.standard_normal((steps, 4))
+    speeds[:, 2] += rr_bias  # RR spins faster, as on the paper's robot
+    raw = true.copy()
+    raw[:, 0] += raw_vx_err * np.where(np.arange(steps) % 2 == 0, 1.0, -1.0)
+    est = {}
+    for kind, sd in (("kf", kf_sd), ("ukf", ukf_sd)):
+        cov = np.tile(np.diag(np.square(sd)), (steps, 1, 1))
+        est[kind] = EstimateArrays(
+            mean=true + np.asarray(kf_offset),
+            cov=cov,
+            nis=rng.chisquare(4, steps),
+            loglik=-2.0 - 0.01 * t,
+        )
+    pose = np.zeros((steps, 3))
+    for k in range(1, steps):
+        th = pose[k - 1, 2] + 0.5 * true[k, 2] * 0.1
+        pose[k, 0] = pose[k - 1, 0] + true[k, 0] * np.cos(th) * 0.1
+        pose[k, 1] = pose[k - 1, 1] + true[k, 0] * np.sin(th) * 0.1
+        pose[k, 2] = pose[k - 1, 2] + true[k, 2] * 0.1
+    return RunRecord(
+        t_s=t,
+        dt_s=np.full(steps, 0.1),
+        speeds=speeds,
+        counts=np.cumsum(speeds, axis=0).round(),
+        setpoint=np.full((steps, 4), 6.54),
+        duty=np.full((steps, 4), 0.5),
+        raw=raw,
+        estimates=est,
+        truth=true if truth else None,
+        pose=pose if truth else None,
+        config=config.to_dict(config.load()),
+        meta={"road": road, "seed": index, "index": index},
+    )
+
+
+# ------------------------------------------------------------------ ANOVA
+
+
+def test_anova_matches_scipy_and_the_textbook_formula() -> None:
+    rng = np.random.default_rng(7)
+    groups = [rng.normal(mu, 0.4, size=n) for mu, n in ((6.5, 80), (6.5, 75), (6.9, 90), (6.4, 60))]
+    F, p = analyze.anova(groups)
+    ref = stats.f_oneway(*groups)
+    assert ref.statistic == pytest.approx(F, rel=1e-12)
+    assert p == pytest.approx(ref.pvalue, rel=1e-9)
+    # by hand: between-group over within-group mean squares
+    allv = np.concatenate(groups)
+    k, N = len(groups), allv.size
+    ssb = sum(g.size * (g.mean() - allv.mean()) ** 2 for g in groups)
+    ssw = sum(((g - g.mean()) ** 2).sum() for g in groups)
+    assert (ssb / (k - 1)) / (ssw / (N - k)) == pytest.approx(F, rel=1e-10)
+    assert p < 1e-6  # one wheel is clearly faster
+
+
+def test_anova_equal_groups_is_not_significant_and_degenerate_is_none() -> None:
+    rng = np.random.default_rng(3)
+    F, p = analyze.anova([rng.normal(6.5, 0.3, 2000) for _ in range(4)])
+    assert F is not None and p is not None and p > 0.001
+    assert analyze.anova([np.ones(5), np.ones(5)]) == (None, None)  # zero variance
+    assert analyze.anova([np.ones(1), np.ones(3)]) == (None, None)
+
+
+def test_road_anova_pools_every_step_of_every_run() -> None:
+    runs = [make_run("normal", i) for i in range(3)]
+    ra = analyze.analyze_road("normal", runs)
+    pooled = np.concatenate([r.speeds for r in runs])
+    ref = stats.f_oneway(*pooled.T)
+    assert ra.summary["anova"]["F"] == pytest.approx(ref.statistic)
+    assert ra.summary["anova"]["per_run"]["p_lt_0.05"] == 1.0
+    med = ra.summary["medians"]
+    assert med["RR"] == pytest.approx(np.median(pooled[:, 2]))
+    assert med["RR"] > med["FR"] + 0.2
+
+
+# ------------------------------------------------------------------ RMSE / NEES
+
+
+def test_rmse_known_answers() -> None:
+    truth = np.zeros((10, 3))
+    est = truth + np.array([0.1, 0.0, -0.2])
+    assert analyze.rmse(est, truth) == pytest.approx([0.1, 0.0, 0.2])
+    alt = truth.copy()
+    alt[:, 1] = 0.05 * np.where(np.arange(10) % 2 == 0, 1, -1)
+    assert analyze.rmse(alt, truth) == pytest.approx([0.0, 0.05, 0.0])
+
+
+def test_nees_known_answers_full_and_observable() -> None:
+    sd = np.array([0.01, 2.0, 0.02])
+    cov = np.tile(np.diag(sd**2), (5, 1, 1))
+    truth = np.zeros((5, 3))
+    mean = truth + sd * np.array([1.0, 1.0, 1.0])  # one sigma off on every axis
+    assert analyze.nees(mean, cov, truth) == pytest.approx(np.full(5, 3.0))
+    assert analyze.nees(mean, cov, truth, analyze.OBSERVABLE) == pytest.approx(np.full(5, 2.0))
+    # correlated covariance: NEES = e^T P^-1 e
+    P = np.array([[2.0, 0.5, 0.1], [0.5, 1.0, 0.2], [0.1, 0.2, 0.5]])
+    e = np.array([0.3, -0.4, 0.2])
+    got = analyze.nees(e[None], P[None], np.zeros((1, 3)))
+    assert got[0] == pytest.approx(e @ np.linalg.inv(P) @ e)
+
+
+def test_nees_band_consistent_vs_overconfident() -> None:
+    rng = np.random.default_rng(11)
+    n = 20000
+    P = np.diag([0.01**2, 1.0, 0.03**2])
+    err = rng.multivariate_normal(np.zeros(3), P, size=n)
+    truth = np.zeros((n, 3))
+    cov = np.tile(P, (n, 1, 1))
+    honest = analyze.band_stats(analyze.nees(err, cov, truth), 3)
+    assert honest["inside"] == pytest.approx(0.95, abs=0.01)
+    assert honest["mean"] == pytest.approx(3.0, rel=0.03)
+    over = analyze.band_stats(analyze.nees(err, cov / 10, truth), 3)  # reports 10x too small
+    assert over["above"] > 0.5 and over["inside"] < 0.5
+    lo, hi = analyze.chi2_band(2)
+    assert (lo, hi) == pytest.approx((stats.chi2.ppf(0.025, 2), stats.chi2.ppf(0.975, 2)))
+
+
+def test_integrate_pose_follows_an_arc() -> None:
+    n, dt, v, w = 101, 0.1, 0.2, 0.5
+    vel = np.tile([v, 0.0, w], (n, 1))
+    pose = analyze.integrate_pose(vel, np.full(n, dt), np.zeros(3))
+    T = (n - 1) * dt
+    assert pose[-1, 2] == pytest.approx(w * T)
+    assert pose[-1, 0] == pytest.approx(v / w * np.sin(w * T), abs=1e-3)
+    assert pose[-1, 1] == pytest.approx(v / w * (1 - np.cos(w * T)), abs=1e-3)
+
+
+def test_analyze_road_known_rmse_and_nees() -> None:
+    runs = [make_run("ice", i) for i in range(4)]
+    s = analyze.analyze_road("ice", runs).summary
+    assert s["runs"] == 4 and s["with_truth"] == 4
+    assert s["rmse"]["raw"] == pytest.approx([0.03, 0.0, 0.0], abs=1e-12)
+    assert s["rmse"]["kf"] == pytest.approx([0.01, 0.0, 0.02], abs=1e-12)
+    # kf: errors of one sigma on vx and wz -> NEES 2 everywhere, inside both bands
+    assert s["nees_in_95"]["kf"] == 1.0 and s["nees_in_95_obs"]["kf"] == 1.0
+    assert s["nees"]["kf"]["obs_2dof"]["mean"] == pytest.approx(2.0)
+    # ukf reports 10x smaller standard deviations for the same errors -> NEES 200: overconfident
+    assert s["nees_in_95_obs"]["ukf"] == 0.0
+    assert s["nees"]["ukf"]["obs_2dof"]["above"] == 1.0
+    assert s["ukf_vs_kf"]["max_abs_mean_diff"] == pytest.approx([0, 0, 0], abs=1e-12)
+    assert s["reference"][0] == pytest.approx(6.54 * 0.033)
+    assert s["loglik"]["kf"]["slope_per_s"] == pytest.approx(-0.01)
+    # dead reckoning from truth reproduces the pose; kf's constant vx offset drifts about 0.01*9.9 m
+    assert s["drift_m"]["truth"] == pytest.approx(0.0, abs=1e-9)
+    assert 0.05 < s["drift_m"]["kf"] < 0.3
+
+
+def test_runs_without_truth_get_wheel_statistics_only() -> None:
+    runs = [make_run("trial-1", i, truth=False) for i in range(2)]
+    s = analyze.analyze_road("trial-1", runs).summary
+    assert s["rmse"] is None and s["nees_in_95"] is None
+    assert s["anova"]["F"] is not None
+    assert set(s["nis"]) == {"kf", "ukf"}
+
+
+# ------------------------------------------------------------------ whole analysis
+
+
+def _write_runs(d: Path) -> None:
+    for road in ("normal", "ice"):
+        for i in range(3):
+            p = d / "runs" / road / f"{road}-{i:04d}.npz"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            save_npz(make_run(road, i), p)
+
+
+def test_run_analysis_writes_summary_figures_and_report(tmp_path: Path) -> None:
+    _write_runs(tmp_path)
+    doc = analyze.run_analysis([tmp_path], tmp_path, order=["normal", "ice"], progress=False)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["roads"].keys() == {"normal", "ice"}
+    assert list(on_disk["roads"]) == ["normal", "ice"]
+    for s in on_disk["roads"].values():
+        assert s["runs"] == 3
+        assert set(s["anova"]) >= {"F", "p"}
+        assert set(s["rmse"]) == {"raw", "kf", "ukf"} and len(s["rmse"]["kf"]) == 3
+        assert set(s["nees_in_95"]) == {"kf", "ukf"}
+    assert isinstance(on_disk["elapsed_s"], float)
+    assert doc["inputs"] == 6
+    figs = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
+    for name in (
+        "wheels_normal.png",
+        "strip_ice.png",
+        "estimates_ice.png",
+        "belief_vx_normal.png",
+        "ellipsoids_ice.png",
+        "loglik.png",
+        "nees.png",
+        "rmse.png",
+    ):
+        assert name in figs
+    for f in (tmp_path / "figures").glob("*.png"):
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 5000
+    html = (tmp_path / "report.html").read_text()
+    assert "figures/estimates_normal.png" in html and "ANOVA" in html
+    assert "overconfident" in html
+
+
+def test_cli_analyze_files_and_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _write_runs(tmp_path)
+    files = [str(p) for p in sorted((tmp_path / "runs" / "ice").glob("*.npz"))]
+    out = tmp_path / "out"
+    assert cli_main(["analyze", *files, "--out", str(out), "--no-figures"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert list(s["roads"]) == ["ice"] and s["roads"]["ice"]["runs"] == 3
+    assert "ice" in capsys.readouterr().out
+    assert cli_main(["analyze", str(tmp_path / "nope")]) == 2
+    assert "no such file or directory" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert cli_main(["analyze", str(tmp_path / "empty")]) == 2
+    assert "no run files" in capsys.readouterr().err
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    assert cli_main(["analyze", str(bad), "--out", str(out)]) == 2
+    assert "bad.npz" in capsys.readouterr().err
