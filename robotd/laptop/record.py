@@ -1,0 +1,187 @@
+"""``robotd record OUT.mcap``: record every topic of the chosen robots to an MCAP file.
+
+Runs until Ctrl-C (or SIGTERM) or ``--duration``. Each robot's effective config is fetched
+from its ``config`` queryable when it is first seen (again after it restarts) and stored in
+the file; liveliness changes are recorded on ``robotd/<robot>/alive``. The file is flushed
+at least twice a second, so a recorder killed with SIGKILL leaves a readable file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from robotd.errors import InputError
+from robotd.laptop.bus import OFFLINE, ONLINE, Event, RobotBus
+from robotd.laptop.mcapio import McapRecorder
+
+ALIVE_SCHEMA = "robotd.alive/1"
+
+
+def configure(parser: argparse.ArgumentParser, name: str) -> None:
+    from robotd.laptop.bus import add_network_args
+
+    parser.add_argument("out", metavar="OUT.mcap", help="the MCAP file to write")
+    add_network_args(parser)
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--label", default="", help="a label stored in the file (e.g. the road)")
+    parser.add_argument(
+        "--force", "-f", action="store_true", help="overwrite OUT.mcap if it exists"
+    )
+
+
+class LiveRecorder:
+    """Moves a `RobotBus`'s events into a `McapRecorder`; fetches configs off the event thread."""
+
+    def __init__(self, bus: RobotBus, recorder: McapRecorder, *, config_timeout_s: float = 2.0):
+        self.bus = bus
+        self.recorder = recorder
+        self.config_timeout_s = config_timeout_s
+        self.configs: dict[str, dict[str, Any]] = {}
+        self.config_errors: dict[str, str] = {}
+        self.online: set[str] = set()
+        self._asked: set[str] = set()
+        self._threads: list[threading.Thread] = []
+
+    def take(self, ev: Event) -> None:
+        """Record one event (from the tool's own thread)."""
+        if ev.kind in (ONLINE, OFFLINE):
+            alive = ev.kind == ONLINE
+            if alive:
+                self.online.add(ev.robot)
+                self._asked.discard(ev.robot)  # a restarted robot may have a new config
+            else:
+                self.online.discard(ev.robot)
+            self.recorder.write(
+                ev.key,
+                {"schema": ALIVE_SCHEMA, "robot": ev.robot, "alive": alive},
+                log_time_ns=ev.recv_ns,
+            )
+        else:
+            self.recorder.write(
+                ev.key, ev.payload, log_time_ns=ev.recv_ns, publish_time_ns=ev.zenoh_ns
+            )
+        if ev.robot not in self._asked and (ev.kind != OFFLINE):
+            self._asked.add(ev.robot)
+            t = threading.Thread(target=self._fetch, args=(ev.robot,), daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _fetch(self, robot: str) -> None:
+        try:
+            cfg = self.bus.fetch_config(robot, timeout_s=self.config_timeout_s)
+        except Exception as e:
+            self.config_errors[robot] = str(e)
+            return
+        self.configs[robot] = cfg
+        self.config_errors.pop(robot, None)
+        with contextlib.suppress(RuntimeError):  # closed meanwhile
+            self.recorder.add_config(robot, cfg)
+
+    def pump(self, timeout_s: float) -> list[Event]:
+        """Record the events of the next `timeout_s` seconds (at least one wait); flush as due."""
+        deadline = time.monotonic() + timeout_s
+        got: list[Event] = []
+        while True:
+            ev = self.bus.next_event(min(0.1, max(0.0, deadline - time.monotonic())))
+            if ev is not None:
+                self.take(ev)
+                got.append(ev)
+            self.recorder.maybe_flush()
+            if time.monotonic() >= deadline:
+                return got
+
+    def wait_configs(self, timeout_s: float) -> None:
+        for t in self._threads:
+            t.join(timeout=timeout_s)
+
+
+class _Stop:
+    """SIGTERM/SIGINT -> a flag the loop polls (the file is then finished cleanly)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: list[tuple[int, Any]] = []
+
+    def __enter__(self) -> _Stop:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError):  # not the main thread
+                self._old.append((sig, signal.signal(sig, self._handle)))
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old:
+            signal.signal(sig, old)
+
+
+def check_out_path(out: str | Path, force: bool) -> Path:
+    p = Path(out)
+    if p.is_dir():
+        raise InputError(f"{p}: is a directory; give a file name such as {p / 'run.mcap'}")
+    if p.exists() and not force:
+        raise InputError(f"{p}: already exists; use --force to overwrite it")
+    if p.suffix != ".mcap":
+        raise InputError(f"{p}: the recording's name must end in .mcap")
+    return p
+
+
+def main(args: argparse.Namespace) -> int:
+    from robotd.laptop.bus import open_from_args
+
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration must be > 0, got {args.duration}")
+    out = check_out_path(args.out, args.force)
+    robots = tuple(args.robot or ())
+    with open_from_args(args) as session, _Stop() as stop:
+        bus = RobotBus(session, robots).start()
+        recorder = McapRecorder(out, label=args.label, tool="robotd record")
+        live = LiveRecorder(bus, recorder)
+        until = f"for {args.duration:g} s" if args.duration else "Ctrl-C to stop"
+        print(
+            f"recording {', '.join(robots) or 'every robot'} to {out} ({until})",
+            file=sys.stderr,
+        )
+        start = time.monotonic()
+        last_note = start
+        try:
+            while not stop.requested:
+                if args.duration is not None and time.monotonic() - start >= args.duration:
+                    break
+                live.pump(0.2)
+                if time.monotonic() - last_note >= 5.0:
+                    last_note = time.monotonic()
+                    print(
+                        f"  {recorder.message_count} messages from "
+                        f"{', '.join(sorted(live.online)) or 'no robot online'}",
+                        file=sys.stderr,
+                    )
+        except KeyboardInterrupt:
+            pass
+        finally:
+            bus.close()
+            live.wait_configs(1.0)
+            for ev in bus.drain():
+                live.take(ev)
+            recorder.close()
+    counts = recorder.topic_counts
+    print(
+        f"wrote {out}: {recorder.message_count} messages on {len(counts)} topics"
+        + (f"; {recorder.dropped} non-JSON payloads skipped" if recorder.dropped else ""),
+        file=sys.stderr,
+    )
+    for robot, err in sorted(live.config_errors.items()):
+        if robot not in live.configs:
+            print(f"robotd: warning: no config stored for {robot}: {err}", file=sys.stderr)
+    if not counts:
+        print("robotd: warning: no robot published anything while recording", file=sys.stderr)
+    return 0
