@@ -34,7 +34,7 @@ SCHEMA_STATUS = "robotd.status/1"
 SCHEMAS = (SCHEMA_WHEELS, SCHEMA_ESTIMATE, SCHEMA_STATUS)
 
 STATES = ("idle", "running", "fault", "stopped")
-COMMANDS = ("trial", "stop", "twist")
+COMMANDS = ("trial", "stop", "twist", "reset")
 
 #: Key chunks under ``robotd/<robot>/``.
 WHEELS = "wheels"
@@ -183,6 +183,7 @@ def encode_status(
     rejected: int,
     commands_enabled: bool,
     twist_enabled: bool,
+    stop_reason: str | None = None,
 ) -> bytes:
     """The daemon's health; ``state`` is one of `STATES`, ``illegal`` in wheel order."""
     if state not in STATES:
@@ -207,6 +208,7 @@ def encode_status(
             "rejected": int(rejected),
             "commands_enabled": bool(commands_enabled),
             "twist_enabled": bool(twist_enabled),
+            "stop_reason": None if stop_reason is None else str(stop_reason),
         }
     )
 
@@ -347,6 +349,14 @@ _FIELDS: dict[str, dict[str, _Check]] = {
 }
 
 
+#: Fields that may be absent (added within version 1); checked when present.
+_OPTIONAL: dict[str, dict[str, _Check]] = {
+    SCHEMA_STATUS: {
+        "stop_reason": lambda v, _: None if v is None or isinstance(v, str) else "a string or null"
+    },
+}
+
+
 def _reject_constant(name: str) -> Any:
     raise ValueError(f"{name} is not allowed (numbers must be finite)")
 
@@ -422,6 +432,13 @@ def decode(payload: Any, expect_schema: str | None = None) -> dict[str, Any]:
         what = check(obj[name], obj)
         if what:
             raise InputError(f"{schema}: field {name!r} must be {what}, got {obj[name]!r}"[:300])
+    for name, check in _OPTIONAL.get(schema, {}).items():
+        if name in obj:
+            what = check(obj[name], obj)
+            if what:
+                raise InputError(
+                    f"{schema}: field {name!r} must be {what}, got {obj[name]!r}"[:300]
+                )
     return obj
 
 
@@ -461,6 +478,13 @@ class StopCommand:
 
 
 @dataclass(frozen=True)
+class ResetCommand:
+    """Forget latched faults; the robot stays still until the next trial or twist."""
+
+    kind: str = "reset"
+
+
+@dataclass(frozen=True)
 class TwistCommand:
     """Body velocity (vx m/s forward, wz rad/s counter-clockwise) through the inverse kinematics."""
 
@@ -469,7 +493,7 @@ class TwistCommand:
     kind: str = "twist"
 
 
-Command = TrialCommand | StopCommand | TwistCommand
+Command = TrialCommand | StopCommand | TwistCommand | ResetCommand
 
 
 def _command_kind(kind: str) -> str:
@@ -508,7 +532,8 @@ def _object(what: str, payload: Any, limits: CommandLimits) -> dict[str, Any]:
 def _only(what: str, obj: Mapping[str, Any], allowed: Sequence[str]) -> None:
     extra = [k for k in obj if k not in allowed]
     if extra:
-        raise InputError(f"{what}: unknown field {extra[0]!r}; expected {', '.join(allowed)}")
+        expected = f"expected {', '.join(allowed)}" if allowed else "it takes no fields"
+        raise InputError(f"{what}: unknown field {extra[0]!r}; {expected}")
 
 
 def parse_command(
@@ -533,10 +558,14 @@ def parse_command(
             obj = _object(what, payload, limits)
             r = obj.get("reason") if isinstance(obj, dict) else None
             if isinstance(r, str) and r.strip():
-                reason = f"cmd/stop: {r.strip()[:80]}"
+                reason = r.strip()[:80]
         except InputError:
             pass  # a stop is a stop, whatever came with it
         return StopCommand(reason=reason)
+    if k == "reset":
+        if _as_bytes(payload).strip():
+            _only(what, _object(what, payload, limits), ())
+        return ResetCommand()
     obj = _object(what, payload, limits)
     if k == "trial":
         _only(what, obj, ("duration_s", "setpoint_rad_s"))
@@ -563,4 +592,6 @@ def encode_command(cmd: Command) -> bytes:
         )
     if isinstance(cmd, TwistCommand):
         return _dump({"vx": _num(cmd.vx), "wz": _num(cmd.wz)})
+    if isinstance(cmd, ResetCommand):
+        return b"{}"
     return _dump({"reason": cmd.reason})
