@@ -252,3 +252,85 @@ def test_cli_analyze_files_and_errors(tmp_path: Path, capsys: pytest.CaptureFixt
     bad.write_bytes(b"not a zip")
     assert cli_main(["analyze", str(bad), "--out", str(out)]) == 2
     assert "bad.npz" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ recorded trials (MCAP)
+
+
+def _write_recording(path: Path, run: RunRecord, *, estimates: bool = True) -> None:
+    """The run as the laptop tools record it: robotd.wheels/1 and robotd.estimate/1 on MCAP."""
+    from robotd import messages
+    from robotd.laptop.mcapio import McapRecorder
+
+    with McapRecorder(path, label="ice", tool="robotd trial") as rec:
+        rec.add_config("rover", run.config)
+        for k in range(run.steps):
+            stamp = 100.0 + float(run.t_s[k])
+            rec.write(
+                "robotd/rover/wheels",
+                messages.encode_wheels(
+                    seq=k,
+                    stamp=stamp,
+                    dt_s=float(run.dt_s[k]),
+                    wheels=run.wheels,
+                    speed=run.speeds[k],
+                    counts=[int(c) for c in run.counts[k]],
+                    setpoint=run.setpoint[k],
+                    duty=run.duty[k],
+                ),
+            )
+            if not estimates:
+                continue
+            for kind, e in run.estimates.items():
+                rec.write(
+                    f"robotd/rover/estimate/{kind}",
+                    messages.encode_estimate(
+                        seq=k,
+                        stamp=stamp,
+                        filter=kind,
+                        mean=e.mean[k],
+                        cov=e.cov[k],
+                        raw=run.raw[k],
+                        nis=float(e.nis[k]),
+                        loglik=float(e.loglik[k]),
+                        gated=False,
+                    ),
+                )
+
+
+def test_recorded_trial_gets_the_same_analysis(tmp_path: Path) -> None:
+    run = make_run("ice", 0)
+    mcap = tmp_path / "trial-ice.mcap"
+    _write_recording(mcap, run)
+    out = tmp_path / "an"
+    assert cli_main(["analyze", str(mcap), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())["roads"]["ice"]
+    direct = analyze.analyze_road("ice", [run]).summary
+    assert s["runs"] == 1 and s["steps"] == run.steps
+    assert s["anova"]["F"] == pytest.approx(direct["anova"]["F"])
+    assert s["medians"] == pytest.approx(direct["medians"])
+    assert s["rmse"] is None and s["nees_in_95"] is None  # no ground truth on a real road
+    assert s["nis"]["kf"]["mean"] == pytest.approx(direct["nis"]["kf"]["mean"])
+    assert s["loglik"]["ukf"]["slope_per_s"] == pytest.approx(-0.01)
+    assert (out / "figures" / "estimates_ice.png").is_file()
+    assert "ice" in (out / "report.html").read_text()
+
+
+def test_recording_without_estimates_is_refiltered_offline(tmp_path: Path) -> None:
+    run = make_run("ice", 1)
+    mcap = tmp_path / "wheels-only.mcap"
+    _write_recording(mcap, run, estimates=False)
+    loaded = analyze.load_inputs([mcap], progress=False)[0]
+    # raw (eq. 16) comes from the measured speeds when the recording has none
+    from robotd.kinematics import Kinematics
+
+    kin = Kinematics.from_geometry(config.load().geometry)
+    assert loaded.raw == pytest.approx(kin.body_from_wheels(run.speeds))
+    try:
+        import robotd.estimator  # noqa: F401
+    except ImportError:
+        pytest.skip("robotd.estimator not available yet")
+    assert set(loaded.estimates) >= {"kf", "ukf"}
+    assert np.isfinite(loaded.estimates["ukf"].mean).all()
+    s = analyze.analyze_road("ice", [loaded]).summary
+    assert s["kinds"] == ["kf", "ukf"] and s["nis"]["ukf"]["n"] == run.steps

@@ -195,17 +195,42 @@ def road_of(run: RunRecord) -> str:
     return str(meta.get("road") or meta.get("label") or "recorded")
 
 
-def reference_velocity(run: RunRecord) -> np.ndarray:
-    """What the commanded wheel speeds ask for, [vx, 0, 0] with vx = r * mean(setpoint) (m/s).
+def _kinematics(run: RunRecord) -> Any:
+    """The run's `Kinematics` (its config's geometry; the defaults if that is unusable)."""
+    from robotd import config as config_mod
+    from robotd.kinematics import Kinematics
 
-    The paper's red dashed line (21.6 cm/s at 6.54 rad/s): equal setpoints, no slip.
+    geo = run.config.get("geometry") if isinstance(run.config, dict) else None
+    try:
+        cfg = config_mod.from_dict({"geometry": geo or {}}, source="run config")
+    except RobotdError:
+        cfg = config_mod.from_dict({}, source="<defaults>")
+    return Kinematics.from_geometry(cfg.geometry)
+
+
+def reference_velocity(run: RunRecord) -> np.ndarray:
+    """Eq. 16 applied to the commanded wheel speeds: the motion asked for, (steps, 3).
+
+    For the paper's trial (6.54 rad/s on every wheel) this is vx = 21.6 cm/s, vy = wz = 0,
+    the red dashed line of its Figs. 9, 12, 15, 17, 19.
     """
-    r = float(run.config.get("geometry", {}).get("wheel_radius_m", 0.033))
     sp = np.asarray(run.setpoint, dtype=float)
-    out = np.zeros((run.steps, 3))
-    if sp.size:
-        out[:, 0] = r * np.nanmean(sp, axis=1)
-    return out
+    if sp.size == 0:
+        return np.zeros((run.steps, 3))
+    return np.asarray(_kinematics(run).body_from_wheels(np.nan_to_num(sp)))
+
+
+def fill_raw(run: RunRecord) -> RunRecord:
+    """Steps without a recorded "raw" (eq. 16) estimate get it from the measured speeds."""
+    raw = np.asarray(run.raw, dtype=float)
+    bad = ~np.isfinite(raw).all(axis=1) if raw.shape == (run.steps, 3) else None
+    if bad is None:
+        raw, bad = np.full((run.steps, 3), np.nan), np.ones(run.steps, dtype=bool)
+    if bad.any():
+        raw = raw.copy()
+        raw[bad] = _kinematics(run).body_from_wheels(np.asarray(run.speeds, dtype=float)[bad])
+        run.raw = raw
+    return run
 
 
 @dataclass
@@ -453,7 +478,7 @@ def load_inputs(files: Sequence[Path], progress: bool = True) -> list[RunRecord]
     runs: list[RunRecord] = []
     for i, f in enumerate(files):
         run = load_npz(f) if f.suffix == ".npz" else load_recording(f)
-        runs.append(fill_estimates(run))
+        runs.append(fill_estimates(fill_raw(run)))
         if progress and sys.stderr.isatty() and (i % 25 == 0 or i + 1 == len(files)):
             print(f"\rloading runs {i + 1}/{len(files)}", end="", file=sys.stderr, flush=True)
     if progress and sys.stderr.isatty() and files:
