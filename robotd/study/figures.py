@@ -253,29 +253,17 @@ def sigma_points(run: RunRecord, path: Path, road: str, steps: Sequence[int] = (
     fig = _figure(4 * len(ks), 3.8)
     t = _t(run)
     chis = [np.asarray(pts_fn.sigma_points(e.mean[k], e.cov[k])) for k in ks]
-    allz = np.concatenate([c[:, 2] for c in chis])
-    vmin, vmax = float(allz.min()), float(allz.max())
-    sc = None
     for i, (k, chi) in enumerate(zip(ks, chis, strict=True)):
         ax = fig.add_subplot(1, len(ks), i + 1, projection="3d")
         sc = ax.scatter(
-            chi[:, 0],
-            chi[:, 1],
-            chi[:, 2],
-            c=chi[:, 2],
-            cmap="viridis",
-            vmin=vmin,
-            vmax=vmax,
-            s=30,
-            depthshade=False,
+            chi[:, 0], chi[:, 1], chi[:, 2], c=chi[:, 2], cmap="viridis", s=30, depthshade=False
         )
+        fig.colorbar(sc, ax=ax, shrink=0.5, pad=0.12, label="wz (rad/s)")
         ax.set_title(f"k = {k} (t = {t[k]:.1f} s)", fontsize=9)
         ax.set_xlabel("vx", fontsize=7)
         ax.set_ylabel("vy", fontsize=7)
         ax.set_zlabel("wz", fontsize=7)
         ax.tick_params(labelsize=6)
-    if sc is not None:
-        fig.colorbar(sc, ax=fig.axes, shrink=0.6, label="wz (rad/s)")
     fig.suptitle(f"UKF sigma points (2n+1 = {chis[0].shape[0]}), {road} road", fontsize=10)
     return _save(fig, path)
 
