@@ -43,6 +43,9 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument(
         "--timeout", type=float, default=10.0, metavar="S", help="wait this long for the robot"
     )
+    parser.add_argument(
+        "--reset", action="store_true", help="clear the robot's latched faults (cmd/reset) first"
+    )
 
 
 @dataclass
@@ -90,8 +93,12 @@ def _check_accepts(robot: str, status: dict[str, Any] | None) -> None:
         raise RobotdError(
             f"robot {robot!r} is already running ({status['mode']}); wait or send a stop first"
         )
-    if status["state"] == "stopped":
-        raise RobotdError(f"robot {robot!r} is shutting down")
+    if status["state"] == "fault":
+        faults = "; ".join(status["faults"]) or "unknown"
+        raise RobotdError(
+            f"robot {robot!r} has latched faults ({faults}); check the robot, then rerun "
+            "with --reset to clear them"
+        )
 
 
 def run_one(
@@ -104,11 +111,21 @@ def run_one(
     setpoint_rad_s: float | None,
     log: TextIO,
     accept_timeout_s: float = 3.0,
+    reset: bool = False,
 ) -> TrialResult:
     """One trial: record, command, wait for the end, finish the file, summarise."""
     from robotd.laptop.record import LiveRecorder
 
     status = bus.fetch_status(robot)
+    if reset and status is not None and status["state"] == "fault":
+        print(f"clearing the faults of {robot}: {'; '.join(status['faults'])}", file=log)
+        bus.send(robot, messages.ResetCommand())
+        deadline = time.monotonic() + accept_timeout_s
+        while status is not None and status["state"] == "fault":
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.1)
+            status = bus.fetch_status(robot)
     _check_accepts(robot, status)
     assert status is not None
     cfg = bus.fetch_config(robot)
@@ -156,8 +173,8 @@ def run_one(
                 if st is not None:
                     if st["state"] == "fault":
                         end = "fault: " + ("; ".join(st["faults"]) or "unknown")
-                    elif st["state"] == "stopped":
-                        end = "robot shut down"
+                    elif st["state"] == "stopped" and running:
+                        end = "stopped: " + str(st.get("stop_reason") or "unknown")
                     elif st["rejected"] > rejected0 and not running:
                         raise RobotdError(
                             f"robot {robot!r} rejected the trial command "
@@ -267,6 +284,7 @@ def main(args: argparse.Namespace) -> int:
                     duration_s=args.duration,
                     setpoint_rad_s=args.setpoint,
                     log=sys.stderr,
+                    reset=args.reset,
                 )
                 tag = f"trial {i + 1}/{args.repeat}: " if args.repeat > 1 else ""
                 print(tag + result.summary(), flush=True)

@@ -142,6 +142,8 @@ def _render_robot(v: RobotView, now_ns: int) -> list[str]:
             f"   state {st['state']}  mode {st['mode']}  faults: {faults}  commands {cmds}"
             f"  uptime {st['uptime_s']:.0f} s"
         )
+        if st.get("stop_reason"):
+            lines.append(f"   last stop: {st['stop_reason']}")
         lines.append(
             f"   loop p50 {st['period_p50_ms']:.1f} ms  p99 {st['period_p99_ms']:.1f} ms"
             f"  max {st['period_max_ms']:.1f} ms  overruns {st['overruns']}"
