@@ -252,3 +252,60 @@ def test_real_small_campaign_end_to_end_through_the_cli(tmp_path: Path) -> None:
     assert run.truth is not None and run.pose is not None and run.steps == 20
     assert set(run.estimates) >= {"kf", "ukf"}
     assert (out / "report.html").is_file() and (out / "figures" / "estimates_normal.png").is_file()
+
+
+def slow_run(cfg: config.Config, **kw: Any) -> RunRecord:
+    import time
+
+    time.sleep(0.15)
+    return fake_run(cfg, **kw)
+
+
+def test_ctrl_c_keeps_finished_runs_and_resume_finishes(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "c"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
+    cmd = [
+        sys.executable,
+        "-m",
+        "robotd",
+        "campaign",
+        "--roads",
+        "sand",
+        "--runs",
+        "40",
+        "--duration",
+        "1",
+        "--jobs",
+        "2",
+        "--out",
+        str(out),
+        "--no-figures",
+        "--runner",
+        f"{__name__}:slow_run",
+    ]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(list(out.glob("runs/sand/*.npz"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "Traceback" not in err
+    cj = json.loads((out / "campaign.json").read_text())
+    assert cj["status"] == "interrupted"
+    kept = sorted(out.glob("runs/sand/*.npz"))
+    assert 3 <= len(kept) < 40
+    for f in kept:
+        assert load_npz(f).meta["road"] == "sand"  # every kept file is whole
+    proc2 = subprocess.run(
+        [*cmd, "--resume"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc2.returncode == 0, proc2.stderr
+    cj = json.loads((out / "campaign.json").read_text())
+    assert cj["status"] == "done" and cj["skipped_existing"] == len(kept)
+    assert len(list(out.glob("runs/sand/*.npz"))) == 40
+    assert json.loads((out / "summary.json").read_text())["roads"]["sand"]["runs"] == 40

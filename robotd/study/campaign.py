@@ -360,6 +360,7 @@ def configure(p: argparse.ArgumentParser, name: str) -> None:
     )
     p.add_argument("--no-analyze", action="store_true", help="only run and write the runs")
     p.add_argument("--no-figures", action="store_true", help="analysis without figures")
+    p.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)  # module:function
 
 
 def main(args: argparse.Namespace) -> int:
@@ -380,6 +381,7 @@ def main(args: argparse.Namespace) -> int:
             resume=args.resume,
             analyze=not args.no_analyze,
             figures=not args.no_figures,
+            runner=args.runner,
             command="robotd " + " ".join(sys.argv[1:]),
         )
     except KeyboardInterrupt:
