@@ -3,9 +3,9 @@
 `pi_step` is pure (no I/O, no clock): time enters as ``dt_s``. Speeds are wheel
 speeds in rad/s, duties are in [-duty_limit, duty_limit] (1 = full PWM forward).
 
-Anti-windup is conditional integration: the error is integrated only when doing so
-does not drive an already saturated output further into saturation, and the
-integral term alone is clamped to +-duty_limit. So a stalled or saturated wheel
+Anti-windup is clamping (conditional integration): the error is integrated only up
+to the point where the output reaches its limit, never further into saturation, and
+the integral term alone is clamped to +-duty_limit. So a stalled or saturated wheel
 never makes the integrator run away, and the output comes off the limit as soon as
 the error changes sign.
 """
@@ -66,14 +66,16 @@ def pi_step(
     base = gains.feedforward * setpoint + gains.kp * e
     integral = state.integral
     if not freeze and math.isfinite(dt_s) and dt_s > 0 and gains.ki > 0:
-        trial = integral + e * dt_s
         # Clamp the integral term alone to the output range.
-        bound = lim / gains.ki
-        trial = _clamp(trial, bound)
-        u_trial = base + gains.ki * trial
-        saturated_same_way = (u_trial > lim and e > 0) or (u_trial < -lim and e < 0)
-        if not saturated_same_way:
-            integral = trial
+        trial = _clamp(integral + e * dt_s, lim / gains.ki)
+        # Integrate only up to the point where the output reaches its limit: never
+        # further into saturation, and never unwinding just because the limit is hit.
+        if e > 0:
+            cap = (lim - base) / gains.ki
+            integral = max(integral, min(trial, cap))
+        elif e < 0:
+            cap = (-lim - base) / gains.ki
+            integral = min(integral, max(trial, cap))
     duty = _clamp(base + gains.ki * integral, lim)
     return duty, PIState(integral)
 

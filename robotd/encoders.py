@@ -42,6 +42,9 @@ from robotd.errors import ConfigError
 #: Sentinel in `TRANSITIONS` for a transition that skips a state.
 ILLEGAL = 2
 
+#: Levels in forward order (A leads B); ``FORWARD_LEVELS[count % 4]`` from state 00.
+FORWARD_LEVELS: tuple[int, ...] = (0b00, 0b10, 0b11, 0b01)
+
 #: Count change for ``TRANSITIONS[old << 2 | new]`` (levels = A << 1 | B), see the table above.
 TRANSITIONS: tuple[int, ...] = (
     # new: 00      01       10       11
