@@ -132,7 +132,7 @@ class EncodersConfig:
     invert: dict[str, bool] = field(
         default_factory=lambda: {"FL": False, "FR": False, "RR": False, "RL": False}
     )
-    #: Edges closer than this after the previous edge on the same channel are ignored (0 = off).
+    #: A pulse on one channel shorter than this is ignored (0 = off; pigpio: native filter).
     glitch_filter_us: int = field(default=0, metadata=_check(non_negative))
 
 
