@@ -274,3 +274,24 @@ def test_bad_twist_refused(rig: Any) -> None:
     with pytest.raises(InputError, match="wz"):
         core.twist(0.0, 99.0, now_s=0.0)
     assert core.mode == "idle"
+
+
+def test_stop_during_ticks_wins(rig: Any) -> None:
+    _cfg, core, plant, _motors = rig
+    core.start_trial(60.0, 6.54, now_s=0.0)
+    go = threading.Event()
+
+    def ticker() -> None:
+        k = 0
+        while not go.is_set() or k < 50:
+            core.tick(0.1 * k)
+            plant.run(0.1, substeps=2)
+            k += 1
+
+    th = threading.Thread(target=ticker)
+    th.start()
+    go.set()
+    core.stop("race")
+    th.join()
+    assert core.mode == "stopped"
+    assert all(plant.pin_duty(i) == 0 for i in range(4))
