@@ -1,0 +1,109 @@
+"""Latency from a sample's ``stamp`` to an independent Zenoh subscriber on the same machine.
+
+`robotd sim` runs as a subprocess (a trial, so the simulator, PI loops and both filters
+are busy) and connects over tcp/127.0.0.1 to a subscriber in this process; the latency of
+each message is the subscriber's ``time.time()`` at arrival minus the message's
+``stamp`` (the sample instant on the same wall clock). It includes the control period's
+work after the stamp (simulated edges, PI, motors), the hand-off to the estimator
+thread, the filters (for ``estimate/*``), JSON encoding, the publisher thread and Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+NOTES = (
+    "bench_latency: robotd sim subprocess + subscriber on one 2-core machine shared with "
+    "other jobs; the tail is the machine's scheduling (field notes: plain TCP p99 0.4-3.4 ms)."
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def measure(duration_s: float, rate_hz: float) -> dict[str, np.ndarray]:
+    """Latencies in ms per key kind ('wheels', 'ukf', 'kf') over one trial of `duration_s`."""
+    import zenoh
+
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    robot = f"bench{os.getpid()}"
+    conf = {
+        "mode": "peer",
+        "listen": {"endpoints": [ep]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }
+    lat: dict[str, list[float]] = {"wheels": [], "ukf": [], "kf": []}
+    lock = threading.Lock()
+
+    def on_sample(sample: Any) -> None:
+        t = time.time()
+        key = str(sample.key_expr)
+        msg = json.loads(sample.payload.to_bytes())
+        kind = "wheels" if key.endswith("/wheels") else key.rsplit("/", 1)[-1]
+        with lock:
+            lat.setdefault(kind, []).append((t - msg["stamp"]) * 1e3)
+
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as session:
+        subs = [
+            session.declare_subscriber(f"robotd/{robot}/wheels", on_sample),
+            session.declare_subscriber(f"robotd/{robot}/estimate/*", on_sample),
+        ]
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        cmd = [
+            sys.executable, "-m", "robotd", "sim", "--connect", ep,
+            "--duration", str(duration_s),
+            "--set", f"robot.name={robot}", "--set", f"control.rate_hz={rate_hz}",
+        ]  # fmt: skip
+        proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, timeout=duration_s + 60)
+        if proc.returncode != 0:
+            raise RuntimeError(f"robotd sim failed: {proc.stderr.decode(errors='replace')[-2000:]}")
+        time.sleep(0.2)
+        for s in subs:
+            s.undeclare()
+    return {k: np.array(v) for k, v in lat.items()}
+
+
+def run(quick: bool = False) -> list[dict[str, Any]]:
+    duration_s = 5.0 if quick else 20.0
+    rows: list[dict[str, Any]] = []
+    for rate_hz in (10.0, 50.0):
+        lat = measure(duration_s, rate_hz)
+        w = lat["wheels"]
+        tag = f"{rate_hz:g} Hz"
+        rows += [
+            {"name": f"wheels latency p50 ({tag})", "value": float(np.percentile(w, 50)), "unit": "ms", "goal": "", "ok": None},
+            {"name": f"wheels latency p99 ({tag})", "value": float(np.percentile(w, 99)), "unit": "ms", "goal": "< 20 ms", "ok": bool(np.percentile(w, 99) < 20.0)},
+            {"name": f"wheels latency max ({tag})", "value": float(w.max()), "unit": "ms", "goal": "", "ok": None},
+            {"name": f"wheels messages ({tag})", "value": int(w.size), "unit": "msgs", "goal": "", "ok": None},
+        ]  # fmt: skip
+        for kind in ("ukf", "kf"):
+            e = lat[kind]
+            rows.append(
+                {
+                    "name": f"estimate/{kind} latency p99 ({tag})",
+                    "value": float(np.percentile(e, 99)),
+                    "unit": "ms",
+                    "goal": "< 20 ms",
+                    "ok": bool(np.percentile(e, 99) < 20.0),
+                }
+            )
+    return rows
+
+
+if __name__ == "__main__":
+    for r in run(quick="--quick" in sys.argv):
+        print(f"{r['name']:40s} {r['value']:10.3f} {r['unit']:5s} {r['goal']:8s} {r['ok']}")
