@@ -1,0 +1,302 @@
+"""KF/UKF: agreement with each other and with filterpy 2.0, consistency (NEES/NIS), guards, batch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter as FpKF
+from filterpy.kalman import MerweScaledSigmaPoints as FpPoints
+from filterpy.kalman import UnscentedKalmanFilter as FpUKF
+from scipy.stats import chi2, multivariate_normal
+
+from robotd.config import GeometryConfig
+from robotd.filters import (
+    FilterError,
+    KalmanFilter,
+    MerweScaledSigmaPoints,
+    UnscentedKalmanFilter,
+    batch_kf,
+    batch_ukf,
+    unscented_transform,
+)
+from robotd.kinematics import Kinematics
+
+H = np.array(Kinematics.from_geometry(GeometryConfig()).H)
+HT = np.ascontiguousarray(H.T)
+Q = 0.5 * np.eye(3)
+R = 0.5 * np.eye(4)
+P0 = 5.0 * np.eye(3)
+
+
+def fx_id(x: np.ndarray, dt: float) -> np.ndarray:
+    return x
+
+
+def hx_lin(x: np.ndarray) -> np.ndarray:
+    return x.dot(HT)
+
+
+def paper_kf() -> KalmanFilter:
+    return KalmanFilter(np.zeros(3), P0, np.eye(3), H, Q, R)
+
+
+def paper_ukf(vectorized: bool = True) -> UnscentedKalmanFilter:
+    return UnscentedKalmanFilter(np.zeros(3), P0, fx_id, hx_lin, Q, R, vectorized=vectorized)
+
+
+def wheel_data(steps: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return 6.54 + rng.normal(scale=0.7, size=(steps, 4))
+
+
+def test_ukf_equals_kf_on_linear_model() -> None:
+    kf, ukf, ukf_loop = paper_kf(), paper_ukf(), paper_ukf(vectorized=False)
+    for z in wheel_data(200, 0):
+        a, b, c = kf.step(z, 0.1), ukf.step(z, 0.1), ukf_loop.step(z, 0.1)
+        np.testing.assert_allclose(b.mean, a.mean, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.cov, a.cov, rtol=0, atol=1e-9)
+        assert abs(b.nis - a.nis) < 1e-9 and abs(b.loglik - a.loglik) < 1e-9
+        np.testing.assert_allclose(c.mean, b.mean, rtol=0, atol=1e-10)
+
+
+def test_kf_matches_filterpy_random_sequences() -> None:
+    rng = np.random.default_rng(7)
+    for trial in range(5):
+        n, m = 3, 4
+        F = np.eye(n) + 0.1 * rng.normal(size=(n, n))
+        Hr = rng.normal(size=(m, n))
+        A = rng.normal(size=(n, n))
+        Qr = A @ A.T * 0.1 + 0.01 * np.eye(n)
+        B = rng.normal(size=(m, m))
+        Rr = B @ B.T + 0.1 * np.eye(m)
+        ours = KalmanFilter(np.zeros(n), np.eye(n), F, Hr, Qr, Rr)
+        ref = FpKF(n, m)
+        ref.x, ref.P, ref.F, ref.H, ref.Q, ref.R = np.zeros(n), np.eye(n), F, Hr, Qr, Rr
+        for z in rng.normal(size=(60, m)) * 3:
+            ref.predict()
+            ref.update(z)
+            e = ours.step(z, 1.0)
+            np.testing.assert_allclose(
+                e.mean, ref.x, rtol=1e-9, atol=1e-9, err_msg=f"trial {trial}"
+            )
+            np.testing.assert_allclose(e.cov, ref.P, rtol=1e-9, atol=1e-9)
+            assert math.isclose(e.loglik, ref.log_likelihood, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def test_ukf_matches_filterpy_linear_and_nonlinear() -> None:
+    # the paper model
+    ref = FpUKF(3, 4, 0.1, lambda x: H @ x, lambda x, dt: x, FpPoints(3, 0.1, 2.0, 0.0))
+    ref.x, ref.P, ref.Q, ref.R = np.zeros(3), P0.copy(), Q.copy(), R.copy()
+    ours = paper_ukf()
+    for z in wheel_data(100, 3):
+        ref.predict()
+        ref.update(z)
+        e = ours.step(z, 0.1)
+        np.testing.assert_allclose(e.mean, ref.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(e.cov, ref.P, rtol=0, atol=1e-9)
+        assert math.isclose(e.loglik, ref.log_likelihood, abs_tol=1e-9)
+
+    # a nonlinear model: constant-turn unicycle, range-bearing to two beacons
+    def f_nl(x: np.ndarray, dt: float) -> np.ndarray:
+        px, py, th, v, w = x
+        return np.array([px + v * np.cos(th) * dt, py + v * np.sin(th) * dt, th + w * dt, v, w])
+
+    beacons = np.array([[5.0, 2.0], [-3.0, 4.0]])
+
+    def h_nl(x: np.ndarray) -> np.ndarray:
+        d = beacons - x[:2]
+        return np.concatenate([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0]) - x[2]])
+
+    rng = np.random.default_rng(11)
+    x0 = np.array([0.0, 0.0, 0.3, 1.0, 0.1])
+    Pn = np.diag([0.5, 0.5, 0.1, 0.2, 0.05])
+    Qn = np.diag([0.01, 0.01, 0.005, 0.02, 0.01])
+    Rn = np.diag([0.1, 0.1, 0.01, 0.01])
+    for alpha, beta, kappa in ((0.1, 2.0, 0.0), (1.0, 2.0, 1.0), (0.5, 0.0, -1.0)):
+        ref = FpUKF(5, 4, 0.2, h_nl, f_nl, FpPoints(5, alpha, beta, kappa))
+        ref.x, ref.P, ref.Q, ref.R = x0.copy(), Pn.copy(), Qn.copy(), Rn.copy()
+        ours_nl = UnscentedKalmanFilter(x0, Pn, f_nl, h_nl, Qn, Rn, alpha, beta, kappa)
+        truth = x0.copy()
+        for _ in range(40):
+            truth = f_nl(truth, 0.2)
+            z = h_nl(truth) + rng.normal(size=4) * np.sqrt(np.diag(Rn))
+            ref.predict()
+            ref.update(z)
+            e = ours_nl.step(z, 0.2)
+            np.testing.assert_allclose(e.mean, ref.x, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(e.cov, ref.P, rtol=1e-9, atol=1e-9)
+            assert math.isclose(e.loglik, ref.log_likelihood, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def test_sigma_points_and_unscented_transform() -> None:
+    pts = MerweScaledSigmaPoints(3, 0.1, 2.0, 0.0)
+    ref = FpPoints(3, 0.1, 2.0, 0.0)
+    np.testing.assert_allclose(pts.Wm, ref.Wm, rtol=1e-13)
+    np.testing.assert_allclose(pts.Wc, ref.Wc, rtol=1e-13)
+    x, P = np.array([1.0, -2.0, 0.5]), np.array([[2, 0.3, 0.1], [0.3, 1, 0.2], [0.1, 0.2, 0.5]])
+    X = pts.sigma_points(x, P)
+    np.testing.assert_allclose(X, ref.sigma_points(x, P), atol=1e-13)
+    mean, cov = unscented_transform(X, pts.Wm, pts.Wc)
+    np.testing.assert_allclose(mean, x, atol=1e-12)
+    np.testing.assert_allclose(cov, P, atol=1e-12)
+
+
+def test_loglik_is_gaussian_logpdf_and_nis() -> None:
+    kf = paper_kf()
+    z = np.array([6.0, 7.0, 6.5, 6.2])
+    kf.predict(0.1)
+    x, P = kf.x.copy(), kf.P.copy()
+    e = kf.update(z)
+    S = H @ P @ H.T + R
+    y = z - H @ x
+    assert math.isclose(e.nis, float(y @ np.linalg.solve(S, y)), rel_tol=1e-10)
+    assert math.isclose(e.loglik, multivariate_normal(H @ x, S).logpdf(z), rel_tol=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["kf", "ukf"])
+def test_nees_nis_consistent_on_own_model(kind: str) -> None:
+    """Data drawn from the filter's own model: average NEES/NIS inside 95 % chi-square bands."""
+    rng = np.random.default_rng(2024)
+    # an observable model (vy would be unobservable with the paper's H): add a vy-sensing row
+    Hf = np.vstack([H, [0.0, 30.0, 0.0]])
+    Rf = 0.5 * np.eye(5)
+    Qf = np.diag([0.01, 0.01, 0.02])
+    runs, steps = 40, 50
+    nees_sum = nis_sum = 0.0
+    for _ in range(runs):
+        x = rng.multivariate_normal(np.zeros(3), P0)
+        if kind == "kf":
+            flt: KalmanFilter | UnscentedKalmanFilter = KalmanFilter(
+                np.zeros(3), P0, np.eye(3), Hf, Qf, Rf
+            )
+        else:
+            HfT = Hf.T.copy()
+            flt = UnscentedKalmanFilter(
+                np.zeros(3), P0, fx_id, lambda s, HfT=HfT: s.dot(HfT), Qf, Rf, vectorized=True
+            )
+        for _ in range(steps):
+            x = x + rng.multivariate_normal(np.zeros(3), Qf)
+            z = Hf @ x + rng.multivariate_normal(np.zeros(5), Rf)
+            e = flt.step(z, 0.1)
+            err = x - e.mean
+            nees_sum += float(err @ np.linalg.solve(e.cov, err))
+            nis_sum += e.nis
+    N = runs * steps
+    for total, dof in ((nees_sum, 3), (nis_sum, 5)):
+        lo, hi = chi2.ppf([0.025, 0.975], N * dof) / N
+        assert lo <= total / N <= hi, (total / N, lo, hi)
+
+
+@pytest.mark.parametrize("make", [paper_kf, paper_ukf])
+def test_guards_nonfinite_dt_and_gating(make) -> None:  # type: ignore[no-untyped-def]
+    flt = make()
+    for z in wheel_data(10, 5):
+        flt.step(z, 0.1)
+    x, P = flt.x.copy(), flt.P.copy()
+    for bad in ([np.nan, 6, 6, 6], [np.inf, 6, 6, 6], [6, -np.inf, 6, np.inf]):
+        e = flt.update(np.array(bad))
+        assert e.skipped and not e.gated and math.isnan(e.nis) and math.isnan(e.loglik)
+        np.testing.assert_array_equal(flt.x, x)
+        np.testing.assert_array_equal(flt.P, P)
+    with pytest.raises(ValueError, match="shape"):
+        flt.update(np.zeros(3))
+    for dt in (0.0, -0.1, math.nan):
+        flt.predict(dt)
+        np.testing.assert_array_equal(flt.P, P)
+    flt.predict(5.0, Q=Q * 50)  # a 5 s gap
+    assert np.all(np.linalg.eigvalsh(flt.P) > 0)
+    e = flt.update(np.array([6.5, 6.5, 6.5, 6.5]))
+    assert not e.skipped and np.all(np.isfinite(e.mean))
+    # gating: an outlier is rejected and reported, the state stays at the prediction
+    flt.nis_gate = 18.467
+    flt.predict(0.1, Q)
+    xp, Pp = flt.x.copy(), flt.P.copy()
+    e = flt.update(np.array([60.0, -40.0, 6.5, 6.5]))
+    assert e.gated and e.nis > 18.467 and math.isfinite(e.loglik)
+    np.testing.assert_array_equal(e.mean, xp)
+    np.testing.assert_array_equal(flt.P, Pp)
+    assert not flt.update(np.array([6.5, 6.5, 6.5, 6.5])).gated
+
+
+@pytest.mark.parametrize("make", [paper_kf, paper_ukf])
+def test_long_run_tiny_r_zero_q_stays_spd(make) -> None:  # type: ignore[no-untyped-def]
+    """Many steps with R ~ 1e-9 and Q = 0: P stays symmetric positive definite."""
+    flt = make()
+    flt.R = 1e-9 * np.eye(4)
+    if isinstance(flt, KalmanFilter):
+        flt._blk[3:, 3:] = flt.R
+    Z = np.zeros(3)
+    z = np.full(4, 6.54)
+    for _ in range(20_000):
+        flt.predict(0.1, Z)
+        e = flt.update(z)
+        assert e.cov[0, 1] == e.cov[1, 0]
+    np.testing.assert_array_equal(flt.P, flt.P.T)
+    assert np.linalg.eigvalsh(flt.P).min() > 0
+    np.linalg.cholesky(flt.P)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cholesky_lo")
+def test_cholesky_failure_recovers_or_raises() -> None:
+    ukf = paper_ukf()
+    ukf.P = np.diag([1.0, -1e-3, 1.0])  # indefinite by a hair: repaired, counted
+    ukf.predict(0.1)
+    assert ukf.recoveries >= 1 and np.all(np.isfinite(ukf.P))
+    ukf.P = np.full((3, 3), np.nan)
+    with pytest.raises(FilterError, match="not finite"):
+        ukf.predict(0.1)
+    with pytest.raises(ValueError, match="P0 must be finite"):
+        KalmanFilter(np.zeros(3), np.full((3, 3), np.nan), np.eye(3), H, Q, R)
+    with pytest.raises(FilterError, match="P0"):
+        KalmanFilter(np.zeros(3), -np.eye(3), np.eye(3), H, Q, R)
+
+
+def test_batch_kf_equals_sequential_both_paths() -> None:
+    rng = np.random.default_rng(9)
+    runs, steps = 6, 40
+    zs = 6.54 + rng.normal(scale=0.5, size=(runs, steps, 4))
+    shared = batch_kf(zs, np.zeros(3), P0, np.eye(3), H, Q, R)
+    assert shared.shared_covariance
+    scales = 1.0 + 0.2 * rng.normal(size=(runs, steps))
+    scales[:, 5] = 0.0  # dt = 0 steps
+    zs_bad = zs.copy()
+    zs_bad[2, 7, 1] = np.nan
+    per_run = batch_kf(zs_bad, np.zeros(3), P0, np.eye(3), H, Q, R, q_scale=scales)
+    assert not per_run.shared_covariance
+    for j in range(runs):
+        a, b = paper_kf(), paper_kf()
+        for k in range(steps):
+            ea = a.step(zs[j, k], 0.1)
+            np.testing.assert_allclose(shared.mean[j, k], ea.mean, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(shared.cov[j, k], ea.cov, rtol=0, atol=1e-9)
+            assert abs(shared.loglik[j, k] - ea.loglik) < 1e-9
+            b.predict(scales[j, k], Q * scales[j, k])
+            eb = b.update(zs_bad[j, k])
+            np.testing.assert_allclose(per_run.mean[j, k], eb.mean, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(per_run.cov[j, k], eb.cov, rtol=0, atol=1e-9)
+            assert per_run.skipped[j, k] == eb.skipped
+            np.testing.assert_allclose(per_run.nis[j, k], eb.nis, rtol=1e-9, atol=1e-9)
+
+
+def test_batch_ukf_equals_sequential_with_gating() -> None:
+    rng = np.random.default_rng(10)
+    runs, steps = 4, 30
+    zs = 6.54 + rng.normal(scale=0.5, size=(runs, steps, 4))
+    zs[1, 10] = [40.0, -30.0, 6.0, 6.0]  # an outlier for the gate
+    dts = 0.1 + 0.01 * rng.normal(size=(runs, steps))
+    dts[0, 3] = -0.05
+    scale = np.where(dts > 0, dts / 0.1, 0.0)
+    b = batch_ukf(zs, np.zeros(3), P0, lambda X, dt: X, lambda X: X @ HT, Q, R,
+                  dts=dts, q_scale=scale, nis_gate=18.467)  # fmt: skip
+    assert b.gated[1, 10]
+    for j in range(runs):
+        u = paper_ukf()
+        u.nis_gate = 18.467
+        for k in range(steps):
+            u.predict(dts[j, k], Q * scale[j, k])
+            e = u.update(zs[j, k])
+            np.testing.assert_allclose(b.mean[j, k], e.mean, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(b.cov[j, k], e.cov, rtol=0, atol=1e-9)
+            assert b.gated[j, k] == e.gated
