@@ -1,0 +1,430 @@
+"""The simulated robot behind gpiozero MockFactory pins, where the hardware would be.
+
+`SimFactory` is a ``MockFactory`` whose pins (`SimPin`, a ``MockPWMPin``) stamp edges
+with the factory's own clock and keep no state history. The clock is either virtual (a
+float that `SimulatedRobot` moves to each edge's instant) or real (``time.monotonic``).
+
+`SimulatedRobot` reads the PWM duties the daemon's `robotd.motors.MotorSet` writes on
+``cfg.motors.pins``, integrates `robotd.sim.physics.RobotPhysics` in sub-steps, and drives
+the quadrature edges of each wheel's rotation on ``cfg.encoders.pins`` through the pins'
+own ``drive_high()``/``drive_low()`` -> ``when_changed`` path, each at its own time. The
+daemon's encoders, sampler, PI loop and filters are unchanged; only the factory differs.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from gpiozero.pins.mock import MockFactory, MockPWMPin
+
+from robotd.errors import ConfigError
+from robotd.sim.faults import ENCODER_KINDS, Fault, check_faults
+from robotd.sim.physics import PhysicsParams, RobotPhysics, Truth, make_physics
+
+if TYPE_CHECKING:
+    from robotd.sim.realtime import RealtimeDriver
+
+#: Channel levels for the quadrature phase q mod 4 (A leads B going forward): 00 10 11 01.
+LEVEL_A = (False, True, True, False)
+LEVEL_B = (False, False, True, True)
+
+
+class VirtualClock:
+    """Simulated seconds: a float that only the simulator moves (never backwards)."""
+
+    __slots__ = ("t",)
+
+    def __init__(self, t_s: float = 0.0) -> None:
+        self.t = float(t_s)
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class SimPin(MockPWMPin):
+    """A MockPWMPin stamping changes with its factory's clock, keeping no state history.
+
+    ``states`` stays empty (gpiozero's MockPin appends every change, unbounded in a long
+    run); edges still go through gpiozero's ``drive_high``/``drive_low`` ->
+    ``when_changed(ticks, state)`` path.
+    """
+
+    _state: Any
+    states: list[Any]
+
+    def _change_state(self, value: Any) -> bool:
+        if self._state != value:
+            self._state = value
+            self._last_change = self._factory.ticks()
+            return True
+        return False
+
+    def clear_states(self) -> None:
+        self._last_change = self._factory.ticks()
+        self.states = []
+
+    def spike(self) -> None:
+        """An edge too short to read: ``when_changed`` fires with the level the pin already has."""
+        if self._function != "input":
+            return
+        self._last_change = self._factory.ticks()
+        if self._when_changed is not None:
+            self._call_when_changed()
+
+
+class SimFactory(MockFactory):
+    """MockFactory with `SimPin` pins and an injectable clock.
+
+    ``clock="virtual"`` (default): `ticks` returns `VirtualClock` seconds moved by the
+    simulator (`set_time`); ``clock="real"``: ``time.monotonic``; or any callable
+    returning seconds. ``ticks_diff(later, earlier)`` is a plain difference (no wrap).
+    """
+
+    def __init__(
+        self, clock: str | Callable[[], float] = "virtual", *, revision: str | None = None
+    ) -> None:
+        self.virtual: VirtualClock | None = None
+        if clock == "virtual":
+            self.virtual = VirtualClock()
+            self._clock: Callable[[], float] = self.virtual
+        elif clock == "real":
+            self._clock = time.monotonic
+        elif callable(clock):
+            self._clock = clock
+        else:
+            raise ValueError(f"clock must be 'virtual', 'real' or a callable, got {clock!r}")
+        super().__init__(revision=revision, pin_class=SimPin)
+
+    def ticks(self) -> float:
+        return self._clock()
+
+    @staticmethod
+    def ticks_diff(later: float, earlier: float) -> float:
+        return later - earlier
+
+    @property
+    def is_virtual(self) -> bool:
+        return self.virtual is not None
+
+    def set_time(self, t_s: float) -> None:
+        """Move the virtual clock to `t_s` (seconds); it never goes backwards."""
+        if self.virtual is None:
+            raise RuntimeError("set_time needs a virtual clock")
+        if t_s > self.virtual.t:
+            self.virtual.t = float(t_s)
+
+
+class SimulatedRobot:
+    """The robot's motors, wheels, body and encoders, on the pins of `factory`.
+
+    ``road`` and ``seed`` default to ``cfg.sim``; ``faults`` are `robotd.sim.faults.Fault`.
+    Simulated time starts at the factory clock's value at construction; `advance_to`
+    takes factory-clock seconds.
+    """
+
+    def __init__(
+        self,
+        cfg: Any,
+        factory: SimFactory,
+        *,
+        road: str | None = None,
+        seed: int | None = None,
+        faults: Iterable[Fault] = (),
+        params: PhysicsParams | None = None,
+    ) -> None:
+        if not isinstance(factory, SimFactory):
+            raise TypeError("SimulatedRobot needs a robotd.sim.backend.SimFactory")
+        self.cfg = cfg
+        self.factory = factory
+        self.road_name = road if road is not None else cfg.sim.road
+        self.seed = int(seed if seed is not None else cfg.sim.seed)
+        self.wheels = tuple(cfg.geometry.wheels)
+        n = self.n = len(self.wheels)
+        self.physics: RobotPhysics = make_physics(cfg.geometry, self.road_name, self.seed, params)
+        self.faults = check_faults(faults, self.wheels)
+        self._t0 = float(factory.ticks())
+        self._h_max = cfg.period_s / cfg.sim.substeps
+        self._lock = threading.RLock()
+        pins = cfg.motors.pins
+        self._phase_enable = cfg.motors.driver == "phase_enable"
+        self._motor_pins = [
+            (factory.pin(int(pins[w][0])), factory.pin(int(pins[w][1]))) for w in self.wheels
+        ]
+        self._motor_sign = [-1.0 if cfg.motors.invert.get(w, False) else 1.0 for w in self.wheels]
+        epins = cfg.encoders.pins
+        self._enc_a = [factory.pin(int(epins[w][0])) for w in self.wheels]
+        self._enc_b = [factory.pin(int(epins[w][1])) for w in self.wheels]
+        for p in (*self._enc_a, *self._enc_b):
+            if p.function != "input":
+                raise ConfigError(
+                    [f"encoders.pins: GPIO {p} is an output, cannot carry an encoder"]
+                )
+        cpr = cfg.encoders.counts_per_rev
+        self._k = [
+            (-1.0 if cfg.encoders.invert.get(w, False) else 1.0) * cpr / (2.0 * math.pi)
+            for w in self.wheels
+        ]
+        self._q = [0] * n  # quadrature position of the encoder output (floor of counts)
+        self._outq = [0] * n  # position last emitted, for wheels on the faulty path
+        self._driver: RealtimeDriver | None = None
+        self._fault_rng = [
+            np.random.Generator(np.random.PCG64([self.seed & 0xFFFFFFFF, 7919, i]))
+            for i in range(len(self.faults))
+        ]
+        self.edges = 0  # edges driven on the pins so far
+
+    # -- what the sim knows ---------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        """Simulated seconds since construction."""
+        return self.physics.t_s
+
+    @property
+    def now(self) -> float:
+        """The simulated instant in factory-clock seconds."""
+        return self._t0 + self.physics.t_s
+
+    @property
+    def truth(self) -> Truth:
+        """Ground truth now: vx, vy (m/s), wz (rad/s) in the body frame; x, y, theta."""
+        return self.physics.truth
+
+    @property
+    def wheel_angle_rad(self) -> np.ndarray:
+        """True wheel angles (rad, forward positive) since construction."""
+        return self.physics.angle
+
+    @property
+    def wheel_speed_rad_s(self) -> np.ndarray:
+        return self.physics.w
+
+    def expected_counts(self) -> list[int]:
+        """Counts a perfect decoder (with ``encoders.invert`` applied) shows for the true angle."""
+        return [
+            math.floor(a * k) * (1 if k > 0 else -1)
+            for a, k in zip(self.physics.angle_list, self._k, strict=False)
+        ]
+
+    def duties(self) -> list[float]:
+        """Duty per wheel as the motors see it, from the motor pins' PWM values."""
+        out = []
+        for (a, b), sgn in zip(self._motor_pins, self._motor_sign, strict=False):
+            if self._phase_enable:
+                d = (-1.0 if a.state else 1.0) * float(b.state or 0.0)
+            else:
+                d = float(a.state or 0.0) - float(b.state or 0.0)
+            out.append(sgn * d)
+        return out
+
+    # -- time ----------------------------------------------------------------------------
+
+    def advance_to(self, t: float) -> int:
+        """Integrate up to factory-clock time `t`, driving every encoder edge on the way.
+
+        Duties are read from the motor pins at the start of each sub-step (at most
+        ``period / sim.substeps`` long). In virtual time the clock is set to each edge's
+        instant before its pin is driven, and to `t` at the end. Returns the edges driven.
+        """
+        with self._lock:
+            target = float(t) - self._t0
+            ph = self.physics
+            start = ph.t_s
+            if target <= start:
+                return 0
+            events: list[tuple[float, int, int, bool]] = []
+            k = self._k
+            q = self._q
+            q_start = list(q)
+            ang = ph.angle_list
+            hmax = self._h_max
+            faults = self.faults
+            while target - ph.t_s > 1e-12:
+                h = min(hmax, target - ph.t_s)
+                if target - ph.t_s - h < 1e-9:
+                    h = target - ph.t_s
+                if faults:
+                    self._apply_physics_faults(ph.t_s)
+                duty = self.duties()
+                t0 = ph.t_s
+                c0 = [a * ki for a, ki in zip(ang, k, strict=False)]
+                ph.step(duty, h)
+                for i in range(self.n):
+                    c1 = ang[i] * k[i]
+                    q1 = math.floor(c1)
+                    qi = q[i]
+                    if q1 == qi:
+                        continue
+                    a0 = c0[i]
+                    span = c1 - a0
+                    if q1 > qi:
+                        for lvl in range(qi + 1, q1 + 1):
+                            events.append((t0 + (lvl - a0) / span * h, i, lvl, True))
+                    else:
+                        for lvl in range(qi, q1, -1):
+                            events.append((t0 + (lvl - a0) / span * h, i, lvl - 1, False))
+                    q[i] = q1
+            slow = self._faulty_wheels(start, ph.t_s) if faults else ()
+            if slow:
+                for i in slow:
+                    self._outq[i] = q_start[i]
+                events += self._fault_events(start, ph.t_s, slow)
+            events.sort()
+            self._emit(events, slow)
+            if self.factory.virtual is not None:
+                self.factory.set_time(self._t0 + ph.t_s)
+            self.edges += len(events)
+            return len(events)
+
+    def _emit(self, events: list[tuple[float, int, int, bool]], slow: Sequence[int]) -> None:
+        clock = self.factory.virtual
+        t0 = self._t0
+        pa, pb = self._enc_a, self._enc_b
+        la, lb = LEVEL_A, LEVEL_B
+        for t, i, newq, up in events:
+            if clock is not None and t0 + t > clock.t:
+                clock.t = t0 + t
+            if slow and i in slow:
+                self._emit_faulty(t, i, newq, up)
+                continue
+            ph = newq & 3
+            # the edge between positions newq and newq + 1 (down) / newq - 1 and newq (up)
+            # is on channel A when the lower position is even
+            lower = newq - 1 if up else newq
+            if lower & 1 == 0:
+                if la[ph]:
+                    pa[i].drive_high()
+                else:
+                    pa[i].drive_low()
+            elif lb[ph]:
+                pb[i].drive_high()
+            else:
+                pb[i].drive_low()
+
+    # -- faults ----------------------------------------------------------------------------
+
+    def _apply_physics_faults(self, t_s: float) -> None:
+        lifted = [False] * self.n
+        stalled = [False] * self.n
+        for f in self.faults:
+            if f.active(t_s):
+                i = self.wheels.index(f.wheel)
+                if f.kind == "lifted":
+                    lifted[i] = True
+                elif f.kind == "stalled_motor":
+                    stalled[i] = True
+        ph = self.physics
+        if lifted != ph._lifted_list:
+            ph.lifted = lifted
+        if stalled != ph._stalled_list:
+            ph.stalled = stalled
+
+    def _faulty_wheels(self, t0: float, t1: float) -> tuple[int, ...]:
+        """Wheels with an encoder fault overlapping [t0, t1]."""
+        out = set()
+        for f in self.faults:
+            if f.kind in ENCODER_KINDS and f.start_s <= t1 and f.end_s >= t0:
+                out.add(self.wheels.index(f.wheel))
+        return tuple(sorted(out))
+
+    def _wiring(self, i: int, t: float) -> str:
+        """How wheel i's encoder is connected at time t: normal/unplugged/shorted/reversed."""
+        kind = "normal"
+        for f in self.faults:
+            if (
+                f.wheel == self.wheels[i]
+                and f.kind in ("unplugged", "shorted", "reversed")
+                and f.active(t)
+            ):
+                kind = f.kind
+        return kind
+
+    def _fault_events(
+        self, t0: float, t1: float, slow: Sequence[int]
+    ) -> list[tuple[float, int, int, bool]]:
+        """Extra events in (t0, t1]: re-wiring at fault boundaries (newq = -1 means resync)
+        and glitch pulses (newq = -2 on A / -3 on B; up = True for the pulse start)."""
+        out: list[tuple[float, int, int, bool]] = []
+        for j, f in enumerate(self.faults):
+            i = self.wheels.index(f.wheel)
+            if i not in slow:
+                continue
+            if f.kind in ("unplugged", "shorted", "reversed"):
+                for tb in (f.start_s, f.end_s):
+                    if t0 <= tb <= t1:
+                        out.append((tb, i, -1, False))
+            elif f.kind == "glitch":
+                lo, hi = max(t0, f.start_s), min(t1, f.end_s)
+                if hi <= lo:
+                    continue
+                rng = self._fault_rng[j]
+                count = int(rng.poisson(f.rate_hz * (hi - lo)))
+                for s in rng.uniform(lo, hi, count):
+                    code = -2 if rng.random() < 0.5 else -3
+                    out.append((float(s), i, code, True))
+                    out.append((float(s) + f.width_us * 1e-6, i, code, False))
+        return out
+
+    def _target(self, i: int, t: float) -> tuple[bool, bool] | None:
+        """Levels the pins of wheel i should show now; None when unplugged (pins hold)."""
+        ph = self._outq[i] & 3
+        a, b = LEVEL_A[ph], LEVEL_B[ph]
+        wiring = self._wiring(i, t)
+        if wiring == "unplugged":
+            return None
+        if wiring == "reversed":
+            return b, a
+        if wiring == "shorted":
+            line = a or b
+            return line, line
+        return a, b
+
+    def _emit_faulty(self, t: float, i: int, newq: int, up: bool) -> None:
+        pa, pb = self._enc_a[i], self._enc_b[i]
+        if newq == -2 or newq == -3:  # glitch pulse on A (-2) or B (-3)
+            pin = pa if newq == -2 else pb
+            if pin.state:
+                pin.drive_low()
+            else:
+                pin.drive_high()
+            return
+        if newq >= 0:
+            self._outq[i] = newq
+        target = self._target(i, t)
+        if target is None:
+            return
+        a, b = target
+        changed = False
+        if bool(pa.state) != a:
+            pa.drive_high() if a else pa.drive_low()
+            changed = True
+        if bool(pb.state) != b:
+            pb.drive_high() if b else pb.drive_low()
+            changed = True
+        if not changed and newq >= 0 and self._wiring(i, t) == "shorted":
+            pa.spike()
+            pb.spike()
+
+    # -- real time ---------------------------------------------------------------------------
+
+    def start_realtime(self, period_s: float = 0.001) -> RealtimeDriver:
+        """Start a thread calling `advance_to(factory.ticks())` every `period_s` seconds."""
+        from robotd.sim.realtime import RealtimeDriver
+
+        if self._driver is not None and self._driver.running:
+            return self._driver
+        drv = RealtimeDriver(self, period_s=period_s)
+        drv.start()
+        self._driver = drv
+        return drv
+
+    def stop(self) -> None:
+        """Stop the real-time thread started by `start_realtime` (idempotent)."""
+        drv = self._driver
+        if drv is not None:
+            drv.stop()

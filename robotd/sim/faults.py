@@ -1,0 +1,81 @@
+"""Faults to inject into the simulated robot (for the reliability tests).
+
+A `Fault` names a kind, a wheel and a time window ``[start_s, end_s)`` in simulated
+seconds since the robot was built:
+
+``unplugged``      the encoder's connector is out: no edges (the pins hold their levels)
+``shorted``        A and B shorted together: both inputs follow one line (wired-OR); each
+                   edge the short swallows shows up as a spike on both inputs, which the
+                   decoder sees as an edge to the level it already had (illegal)
+``glitch``         short pulses (``width_us``) on A or B at ``rate_hz`` (Poisson, seeded)
+``reversed``       A and B swapped (counts run backwards)
+``stalled_motor``  the motor is stalled (gearbox jammed): the wheel is locked
+``lifted``         the wheel is off the ground: no load, it spins freely
+
+Encoder faults act on the pins only (the physics does not change); motor faults act on
+the physics only (the encoder reports the truth).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from robotd.errors import InputError
+
+#: Kinds that change what the encoder pins show.
+ENCODER_KINDS = ("unplugged", "shorted", "glitch", "reversed")
+#: Kinds that change the physics.
+PHYSICS_KINDS = ("stalled_motor", "lifted")
+KINDS = ENCODER_KINDS + PHYSICS_KINDS
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault on `wheel` (a name of ``geometry.wheels``) during [start_s, end_s)."""
+
+    kind: str
+    wheel: str
+    start_s: float = 0.0
+    end_s: float = math.inf
+    #: Glitch pulses per second (``glitch`` only).
+    rate_hz: float = 50.0
+    #: Glitch pulse width in microseconds (``glitch`` only).
+    width_us: float = 2.0
+
+    def active(self, t_s: float) -> bool:
+        """True while the fault acts at simulated time `t_s`."""
+        return self.start_s <= t_s < self.end_s
+
+
+def parse_fault(text: str) -> Fault:
+    """``kind:wheel[:start_s[:end_s]]`` (e.g. ``unplugged:FL:2:4``) into a `Fault`."""
+    parts = text.split(":")
+    if len(parts) < 2 or len(parts) > 4:
+        raise InputError(f"fault {text!r}: expected kind:wheel[:start_s[:end_s]]")
+    try:
+        nums = [float(p) for p in parts[2:]]
+    except ValueError:
+        raise InputError(f"fault {text!r}: start_s and end_s must be numbers") from None
+    return Fault(parts[0], parts[1], *nums)
+
+
+def check_faults(faults: Iterable[Fault], wheels: Sequence[str]) -> tuple[Fault, ...]:
+    """The faults as a tuple, or InputError naming the first bad one."""
+    out = []
+    for f in faults:
+        if not isinstance(f, Fault):
+            raise InputError(f"fault {f!r}: expected robotd.sim.faults.Fault")
+        if f.kind not in KINDS:
+            raise InputError(f"fault {f.kind!r}: unknown kind; known: {', '.join(KINDS)}")
+        if f.wheel not in wheels:
+            raise InputError(
+                f"fault {f.kind}: unknown wheel {f.wheel!r}; wheels: {', '.join(wheels)}"
+            )
+        if not (f.end_s > f.start_s) or math.isnan(f.start_s):
+            raise InputError(f"fault {f.kind}:{f.wheel}: end_s must be after start_s")
+        if f.kind == "glitch" and not (f.rate_hz > 0 and f.width_us > 0):
+            raise InputError(f"fault glitch:{f.wheel}: rate_hz and width_us must be > 0")
+        out.append(f)
+    return tuple(out)

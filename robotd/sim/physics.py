@@ -1,0 +1,458 @@
+"""Rigid-body physics of the four-wheeled skid-steer robot: motors, wheel-ground traction, body.
+
+State ``X = [w_1..w_n, vx, vy, wz]``: wheel speeds (rad/s) and the body velocity in the
+body frame (x forward, y left, wz counter-clockwise), plus the world pose (x, y, theta)
+and each wheel's angle (rad).
+
+Motor (per wheel, a DC motor behind its gearbox, seen at the wheel)::
+
+    J w_dot = T_stall * (K_i * duty - w / w_free) - r * Fx_i - T_roll_i + T_road_i
+
+so without load the wheel speed goes first-order (time constant ``motor_tau_s``) to
+``K_i * duty * w_free``; ``K_i`` is the per-wheel gain mismatch (RR 3% fast by default).
+
+Traction (per wheel, at its contact point ``(x_i, y_i)``)::
+
+    s_i  = r * w_i - (vx - wz * y_i)          longitudinal slip velocity
+    u_i  = vy + wz * x_i                       lateral velocity of the contact
+    Fx_i =  mu_i * N_i * tanh(s_i / c)
+    Fy_i = -mu_i * N_i * lat * tanh(u_i / c)
+
+Body::
+
+    m (vx_dot - vy wz) = sum Fx - drag_x + F_ext_x
+    m (vy_dot + vx wz) = sum Fy - drag_y + F_ext_y
+    Iz wz_dot          = sum (x_i Fy_i - y_i Fx_i) + M_ext
+
+Turning a skid-steer body needs the wheels to slide sideways (``u_i != 0``), so lateral
+friction resists rotation and the true yaw rate is smaller than the ideal
+``(v_right - v_left) / track``. The stiff traction terms are integrated with a linearly
+implicit Euler step (``(I - h J) dX = h f``), so steps of a few ms are stable; the brick
+contact and the rotating-frame terms are explicit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robotd.errors import ConfigError
+from robotd.sim.roads import RoadProcess
+
+GRAVITY_M_S2 = 9.81
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """The simulated robot's physical constants (paper section 5 where it gives them).
+
+    Body size is the paper's (24 cm x 17.5 cm); mass, motor torque and time constant are
+    not in the paper and are plausible values for a 120:1 gear motor of this size.
+    """
+
+    mass_kg: float = 1.2
+    body_length_m: float = 0.24
+    body_width_m: float = 0.175
+    #: Yaw inertia; None = a uniform box of the body's size.
+    inertia_kg_m2: float | None = None
+    #: Wheel speed at full duty with no load (rad/s).
+    free_speed_rad_s: float = 12.5
+    #: Torque at the wheel at full duty and zero speed (N m).
+    stall_torque_nm: float = 0.12
+    #: Unloaded speed time constant (s); sets the wheel+gear inertia J.
+    motor_tau_s: float = 0.06
+    #: Motor gain per wheel name (duty -> no-load speed factor); others 1.0.
+    motor_gain: Mapping[str, float] = field(default_factory=lambda: {"RR": 1.03})
+    #: Smoothing speed of the rolling-resistance sign (rad/s) and of body drag (m/s).
+    roll_eps_rad_s: float = 0.3
+    drag_eps_m_s: float = 0.02
+
+    @property
+    def wheel_inertia_kg_m2(self) -> float:
+        return self.motor_tau_s * self.stall_torque_nm / self.free_speed_rad_s
+
+    @property
+    def yaw_inertia_kg_m2(self) -> float:
+        if self.inertia_kg_m2 is not None:
+            return self.inertia_kg_m2
+        return self.mass_kg * (self.body_length_m**2 + self.body_width_m**2) / 12.0
+
+
+def wheel_positions(geometry: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(x_i, y_i) in the body frame from wheel names: F/R = front/rear, L/R (last) = left/right."""
+    a = geometry.wheelbase_m / 2.0
+    b = geometry.track_m / 2.0
+    xs, ys = [], []
+    for w in geometry.wheels:
+        name = str(w).upper()
+        if len(name) < 2 or name[0] not in "FR" or name[-1] not in "LR":
+            raise ConfigError(
+                [
+                    f"geometry.wheels: the simulator needs wheel names like FL, FR, RR, RL "
+                    f"(front/rear, left/right); got {w!r}"
+                ]
+            )
+        xs.append(a if name[0] == "F" else -a)
+        ys.append(b if name[-1] == "L" else -b)
+    return np.array(xs), np.array(ys)
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth: body velocity (vx, vy m/s, wz rad/s, body frame) and world pose (m, rad)."""
+
+    vx: float
+    vy: float
+    wz: float
+    x: float
+    y: float
+    theta: float
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return np.array([self.vx, self.vy, self.wz])
+
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+
+class RobotPhysics:
+    """The skid-steer robot on one road; `step` integrates `h_s` seconds at fixed duties.
+
+    ``lifted`` and ``stalled`` (bool per wheel) are set by fault injection: a lifted wheel
+    has no load (the others share the weight), a stalled motor's wheel is locked.
+    """
+
+    def __init__(
+        self,
+        geometry: Any,
+        road: RoadProcess,
+        params: PhysicsParams | None = None,
+    ) -> None:
+        self.params = p = params or PhysicsParams()
+        self.road = road
+        self.wheels = tuple(geometry.wheels)
+        self.n = n = len(self.wheels)
+        self.r = float(geometry.wheel_radius_m)
+        self.xw, self.yw = wheel_positions(geometry)
+        self.gain = np.array([float(p.motor_gain.get(w, 1.0)) for w in self.wheels])
+        self.J = p.wheel_inertia_kg_m2
+        self.m = p.mass_kg
+        self.Iz = p.yaw_inertia_kg_m2
+        self.weight_n = self.m * GRAVITY_M_S2
+        self.t_s = 0.0
+        self._w = [0.0] * n
+        self._v = (0.0, 0.0, 0.0)
+        self._pose = (0.0, 0.0, 0.0)
+        self._angle = [0.0] * n
+        self._xw = self.xw.tolist()
+        self._yw = self.yw.tolist()
+        self._gain = self.gain.tolist()
+        self._lifted_list = [False] * n
+        self._stalled_list = [False] * n
+        self.in_hole = np.zeros(n, dtype=bool)
+        self.brick_force = np.zeros(3)  # last (Fx, Fy, Mz) from the brick, body frame
+        self._brick_world: np.ndarray | None = None
+        rd = road.road
+        if rd.brick is not None:
+            front = p.body_length_m / 2.0 + rd.brick.gap_m
+            self._brick_world = np.array([front, road.brick_y_m])
+        self._brick_slipped = False
+
+    @property
+    def truth(self) -> Truth:
+        return Truth(*self._v, *self._pose)
+
+    @property
+    def w(self) -> np.ndarray:
+        """Wheel speeds (rad/s)."""
+        return np.array(self._w)
+
+    @property
+    def v(self) -> np.ndarray:
+        """Body velocity [vx, vy, wz] (m/s, m/s, rad/s; body frame)."""
+        return np.array(self._v)
+
+    @property
+    def pose(self) -> np.ndarray:
+        """World pose [x, y, theta] (m, m, rad)."""
+        return np.array(self._pose)
+
+    @property
+    def angle(self) -> np.ndarray:
+        """Wheel angles (rad) since the start."""
+        return np.array(self._angle)
+
+    @property
+    def angle_list(self) -> list[float]:
+        """Wheel angles as a list (the live list: do not modify)."""
+        return self._angle
+
+    @property
+    def lifted(self) -> np.ndarray:
+        """Wheels lifted off the ground (no load; the others share the weight)."""
+        return np.array(self._lifted_list)
+
+    @lifted.setter
+    def lifted(self, value: Sequence[bool]) -> None:
+        self._lifted_list = [bool(v) for v in value]
+
+    @property
+    def stalled(self) -> np.ndarray:
+        """Wheels whose motor is stalled (locked)."""
+        return np.array(self._stalled_list)
+
+    @stalled.setter
+    def stalled(self, value: Sequence[bool]) -> None:
+        v = [bool(x) for x in value]
+        self._stalled_list = v
+        self._w = [0.0 if lk else wi for wi, lk in zip(self._w, v, strict=False)]
+
+    # -- pieces ---------------------------------------------------------------------------
+
+    def _brick(self) -> tuple[float, float, float]:
+        """(Fx, Fy, Mz) of the brick on the body (body frame), zero out of contact."""
+        P = self._brick_world
+        if P is None:
+            return (0.0, 0.0, 0.0)
+        br = self.road.road.brick
+        assert br is not None
+        x, y, th = self._pose
+        c, s = math.cos(th), math.sin(th)
+        if not self._brick_slipped and self.t_s >= self.road.brick_slip_s:
+            # the bumper slips off the brick's edge: the brick now bears on the left flank
+            self._brick_slipped = True
+            bx = self.params.body_length_m / 2.0 - br.slip_depth_m
+            by = self.params.body_width_m / 2.0 - br.overlap_m
+            P = self._brick_world = np.array([x + c * bx - s * by, y + s * bx + c * by])
+        dxw, dyw = P[0] - x, P[1] - y
+        px, py = c * dxw + s * dyw, -s * dxw + c * dyw  # brick in the body frame
+        hl = self.params.body_length_m / 2.0
+        hw = self.params.body_width_m / 2.0
+        if abs(px) >= hl or abs(py) >= hw:
+            return (0.0, 0.0, 0.0)
+        pens = (hl - px, hw - py, hw + py, hl + px)  # front, left, right, back
+        i = int(np.argmin(pens))
+        pen = pens[i]
+        nx, ny = ((1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (-1.0, 0.0))[i]  # outward edge normal
+        vx, vy, wz = self._v
+        # velocity of the robot's material point at the brick (body frame)
+        ux, uy = vx - wz * py, vy + wz * px
+        vn = ux * nx + uy * ny  # into the brick when > 0
+        fn = max(0.0, br.stiffness_n_m * pen + br.damping_n_s_m * vn)
+        tx, ty = -ny, nx
+        vt = ux * tx + uy * ty
+        mu_b = br.flank_friction if self._brick_slipped else br.friction
+        ft = -mu_b * fn * math.tanh(vt / 0.005)
+        fx = -fn * nx + ft * tx
+        fy = -fn * ny + ft * ty
+        return (fx, fy, px * fy - py * fx)
+
+    # -- one step ---------------------------------------------------------------------------
+
+    def step(self, duty: Sequence[float], h_s: float) -> None:
+        """Advance `h_s` seconds with `duty` (per wheel, [-1, 1], as seen at the motor).
+
+        Pure Python on floats: for four wheels that is several times faster than numpy.
+        The implicit system is solved through its 3 x 3 Schur complement (the wheel
+        block is diagonal).
+        """
+        p = self.params
+        n = self.n
+        road = self.road.road
+        mu, troad, yaw_nm = self.road.at_lists(self.t_s)
+        xw, yw = self._xw, self._yw
+        if road.grid is not None:
+            x, y, th = self.pose
+            cx = x + math.cos(th) * self.xw - math.sin(th) * self.yw
+            self.in_hole = self.road.in_hole(cx, self.yw)
+            hole = self.in_hole.tolist()
+        else:
+            hole = None
+        lifted = self._lifted_list
+        on = n - sum(lifted)
+        n_each = self.weight_n / max(on, 1)
+        c = road.slip_velocity_m_s
+        lat = road.lateral_scale
+        r = self.r
+        J, m, Iz = self.J, self.m, self.Iz
+        kt = p.stall_torque_nm
+        kw = kt / p.free_speed_rad_s
+        reps = p.roll_eps_rad_s
+        gain = self._gain
+        locked = self._stalled_list
+        vx, vy, wz = self._v
+        w = self._w
+        ext = self._brick() if self._brick_world is not None else (0.0, 0.0, 0.0)
+        self.brick_force = np.array(ext)
+        # body sums
+        sFx = sFy = sMx = 0.0
+        sg = sh = sgy = shx = shx2 = sgy2 = 0.0
+        # per wheel: a_i, f_i, b_i (coefficient of dvx and dwz in dw_i), c_i (column)
+        A: list[float] = [1.0] * n
+        F: list[float] = [0.0] * n
+        G: list[float] = [0.0] * n
+        for i in range(n):
+            N = 0.0 if lifted[i] else n_each
+            crr = road.crr
+            if hole is not None and hole[i]:
+                N *= road.grid.load_factor  # type: ignore[union-attr]
+                crr += road.grid.climb_crr  # type: ignore[union-attr]
+            muN = mu[i] * N
+            wi = w[i]
+            si = r * wi - (vx - wz * yw[i])
+            ui = vy + wz * xw[i]
+            ts = math.tanh(si / c)
+            tu = math.tanh(ui / c)
+            fx = muN * ts
+            fy = -muN * lat * tu
+            gi = muN * (1.0 - ts * ts) / c
+            hi = muN * lat * (1.0 - tu * tu) / c
+            tc = crr * N * r
+            tr = math.tanh(wi / reps)
+            sFx += fx
+            sFy += fy
+            sMx += xw[i] * fy - yw[i] * fx
+            sg += gi
+            sh += hi
+            sgy += gi * yw[i]
+            shx += hi * xw[i]
+            shx2 += hi * xw[i] * xw[i]
+            sgy2 += gi * yw[i] * yw[i]
+            if locked[i]:
+                continue
+            d = duty[i]
+            d = -1.0 if d < -1.0 else 1.0 if d > 1.0 else d
+            tm = kt * gain[i] * d - kw * wi
+            # the road's bumps and sinks act only on a wheel that touches it
+            F[i] = (tm - r * fx - tc * tr + (0.0 if lifted[i] else troad[i])) / J
+            A[i] = 1.0 - h_s * (-kw - r * r * gi - tc * (1.0 - tr * tr) / reps) / J
+            G[i] = gi
+        # body drag (bulldozing), opposing the planar velocity
+        drag_c = road.body_drag * self.weight_n
+        fdx = fdy = kdrag = 0.0
+        if drag_c > 0:
+            speed = math.hypot(vx, vy)
+            tdrag = math.tanh(speed / p.drag_eps_m_s)
+            kdrag = drag_c * (1.0 - tdrag * tdrag) / p.drag_eps_m_s
+            if speed > 1e-12:
+                fdx = drag_c * tdrag * vx / speed
+                fdy = drag_c * tdrag * vy / speed
+                kdrag = max(kdrag, drag_c * tdrag / speed)
+        f0 = (sFx - fdx + ext[0]) / m + vy * wz
+        f1 = (sFy - fdy + ext[1]) / m - vx * wz
+        f2 = (sMx + ext[2] + yaw_nm) / Iz
+        E00 = -(sg + kdrag) / m
+        E02 = sgy / m
+        E11 = -(sh + kdrag) / m
+        E12 = -shx / m
+        E20 = sgy / Iz
+        E21 = -shx / Iz
+        E22 = -(shx2 + sgy2) / Iz
+        # Schur complement: S dv = rhs with dw_i = (h F_i + h (B_i . dv)) / A_i,
+        # B_i = (r g_i / J, 0, -r g_i y_i / J), C_i = (g_i r / m, 0, -y_i g_i r / Iz)
+        h = h_s
+        h2 = h * h
+        S00 = 1.0 - h * E00
+        S01 = 0.0
+        S02 = -h * E02
+        S10 = 0.0
+        S11 = 1.0 - h * E11
+        S12 = -h * E12
+        S20 = -h * E20
+        S21 = -h * E21
+        S22 = 1.0 - h * E22
+        R0 = h * f0
+        R1 = h * f1
+        R2 = h * f2
+        for i in range(n):
+            gi = G[i]
+            if gi == 0.0:
+                continue
+            k = h2 * gi * gi * r * r / (J * A[i])
+            y = yw[i]
+            S00 -= k / m
+            S02 += k * y / m
+            S20 += k * y / Iz
+            S22 -= k * y * y / Iz
+            q = h2 * gi * r * F[i] / A[i]
+            R0 += q / m
+            R2 -= q * y / Iz
+        # 3 x 3 solve by Cramer's rule
+        det = (
+            S00 * (S11 * S22 - S12 * S21)
+            - S01 * (S10 * S22 - S12 * S20)
+            + S02 * (S10 * S21 - S11 * S20)
+        )
+        d0 = (
+            R0 * (S11 * S22 - S12 * S21) - S01 * (R1 * S22 - S12 * R2) + S02 * (R1 * S21 - S11 * R2)
+        ) / det
+        d1 = (
+            S00 * (R1 * S22 - S12 * R2) - R0 * (S10 * S22 - S12 * S20) + S02 * (S10 * R2 - R1 * S20)
+        ) / det
+        d2 = (
+            S00 * (S11 * R2 - R1 * S21) - S01 * (S10 * R2 - R1 * S20) + R0 * (S10 * S21 - S11 * S20)
+        ) / det
+        w_new = [0.0] * n
+        ang = self._angle
+        for i in range(n):
+            if locked[i]:
+                wn = 0.0
+            else:
+                gi = G[i]
+                wn = w[i] + (h * F[i] + h * (r * gi / J) * (d0 - yw[i] * d2)) / A[i]
+            ang[i] += 0.5 * h * (w[i] + wn)
+            w_new[i] = wn
+        vxn, vyn, wzn = vx + d0, vy + d1, wz + d2
+        vxm, vym, wzm = 0.5 * (vx + vxn), 0.5 * (vy + vyn), 0.5 * (wz + wzn)
+        px, py, th = self._pose
+        thm = th + 0.5 * h * wzm
+        cm, sm = math.cos(thm), math.sin(thm)
+        self._pose = (px + h * (vxm * cm - vym * sm), py + h * (vxm * sm + vym * cm), th + h * wzm)
+        self._w = w_new
+        self._v = (vxn, vyn, wzn)
+        self.t_s += h
+
+    def ideal_yaw_rate(self) -> float:
+        """Differential-drive yaw rate from the wheel speeds: (v_right - v_left) / track."""
+        left = self.yw > 0
+        w = self.w
+        vl = float(np.mean(w[left])) * self.r
+        vr = float(np.mean(w[~left])) * self.r
+        return (vr - vl) / float(self.yw[left].mean() - self.yw[~left].mean())
+
+
+def make_physics(
+    geometry: Any,
+    road: str,
+    seed: int,
+    params: PhysicsParams | None = None,
+) -> RobotPhysics:
+    """A `RobotPhysics` on road `road` (a name of `robotd.sim.roads.ROADS`) with `seed`."""
+    from robotd.sim.roads import get_road
+
+    params = params or PhysicsParams()
+    proc = RoadProcess(
+        get_road(road), geometry.wheels, seed, stall_torque_nm=params.stall_torque_nm
+    )
+    return RobotPhysics(geometry, proc, params)
+
+
+def open_loop(
+    physics: RobotPhysics, duty: Sequence[float], duration_s: float, h_s: float = 0.005
+) -> np.ndarray:
+    """Run at fixed duties; rows (t, w_1..w_n, vx, vy, wz) after every step (for tests)."""
+    steps = round(duration_s / h_s)
+    d = np.asarray(duty, dtype=float)
+    out = np.empty((steps, 1 + physics.n + 3))
+    for k in range(steps):
+        physics.step(d.tolist(), h_s)
+        out[k, 0] = physics.t_s
+        out[k, 1 : 1 + physics.n] = physics.w
+        out[k, 1 + physics.n :] = physics.v
+    return out

@@ -1,0 +1,165 @@
+"""Virtual-time runs: the daemon's own encoder, sampler, PI and filter code, as fast as the CPU allows.
+
+`run_virtual` builds what the daemon builds (QuadratureEncoder x n, WheelSampler,
+MotorSet, ControlCore, Estimator) on a `SimFactory` with a virtual clock, starts the
+paper's trial at t = 0 and, for each control period k, advances the simulated robot
+to ``t_k = k * period`` (every encoder edge goes through the mock pins at its own
+instant), runs ``core.tick(t_k)`` and ``estimator.step(...)``, and collects a
+`robotd.runs.RunRecord` with the ground truth. Plain arguments and a fresh Generator
+per (road, seed): campaign workers can call it in other processes, and the same
+arguments give the same arrays bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from robotd.errors import InputError
+from robotd.runs import EstimateArrays, RunRecord
+from robotd.sim.faults import Fault
+
+
+def run_virtual(
+    cfg: Any,
+    *,
+    road: str | None = None,
+    seed: int | None = None,
+    duration_s: float | None = None,
+    faults: Iterable[Fault] = (),
+    trial: bool = True,
+    open_loop_duty: float | None = None,
+    params: Any = None,
+) -> RunRecord:
+    """One simulated run of ``duration_s`` (default ``cfg.sim.duration_s``) on `road` with `seed`.
+
+    ``trial=True`` holds ``cfg.control.setpoint_rad_s`` on every wheel with the PI loop
+    (the paper's test); ``trial=False`` leaves the core idle (duty 0).
+    ``open_loop_duty`` drives every motor at that fixed duty instead of the core (the
+    sampler and filters still run). ``params``: `robotd.sim.physics.PhysicsParams`.
+    """
+    from robotd import config as config_mod
+    from robotd.core import ControlCore
+    from robotd.encoders import encoders_from_config
+    from robotd.estimator import Estimator
+    from robotd.motors import MotorSet
+    from robotd.sampling import WheelSampler
+    from robotd.sim.backend import SimFactory, SimulatedRobot
+    from robotd.sim.roads import get_road
+
+    road_name = road if road is not None else cfg.sim.road
+    get_road(road_name)
+    seed_v = int(seed if seed is not None else cfg.sim.seed)
+    dur = float(duration_s if duration_s is not None else cfg.sim.duration_s)
+    if not dur > 0:
+        raise InputError(f"duration_s must be > 0, got {duration_s!r}")
+    if open_loop_duty is not None and not -1.0 <= open_loop_duty <= 1.0:
+        raise InputError(f"open_loop_duty must be in [-1, 1], got {open_loop_duty!r}")
+    period = cfg.period_s
+    steps = round(dur / period)
+    n = cfg.n_wheels
+
+    factory = SimFactory("virtual")
+    robot = SimulatedRobot(cfg, factory, road=road_name, seed=seed_v, faults=faults, params=params)
+    encoders = encoders_from_config(cfg, pin_factory=factory)
+    motors = None
+    try:
+        sampler = WheelSampler(encoders, cfg.encoders.counts_per_rev, period)
+        motors = MotorSet.from_config(cfg, pin_factory=factory)
+        core = ControlCore(cfg, sampler, motors, clock=lambda: 0.0)
+        estimator = Estimator(cfg)
+        kinds = list(estimator.kinds)
+
+        t_s = np.empty(steps)
+        dt_s = np.empty(steps)
+        speeds = np.empty((steps, n))
+        counts = np.empty((steps, n))
+        setpoint = np.zeros((steps, n))
+        duty = np.zeros((steps, n))
+        raw = np.empty((steps, 3))
+        truth = np.empty((steps, 3))
+        pose = np.empty((steps, 3))
+        means = {k: np.empty((steps, 3)) for k in kinds}
+        covs = {k: np.empty((steps, 3, 3)) for k in kinds}
+        nis = {k: np.empty(steps) for k in kinds}
+        loglik = {k: np.empty(steps) for k in kinds}
+        events: list[str] = []
+
+        if open_loop_duty is not None:
+            sampler.sample(0.0)
+            motors.set([open_loop_duty] * n)
+        else:
+            if trial:
+                core.start_trial(dur, cfg.control.setpoint_rad_s, now_s=0.0)
+            core.tick(0.0, stamp_s=0.0)
+        for k in range(steps):
+            t = (k + 1) * period
+            robot.advance_to(t)
+            if open_loop_duty is not None:
+                reading = sampler.sample(t)
+                sp_k = np.zeros(n)
+                du_k = np.full(n, open_loop_duty)
+                sp_speeds, sp_counts, sp_dt = reading.speeds_rad_s, reading.counts, reading.dt_s
+            else:
+                sample = core.tick(t, stamp_s=t)
+                events += [f"{t:.3f}:{e}" for e in sample.events]
+                sp_k, du_k = sample.setpoint, sample.duty
+                sp_speeds, sp_counts, sp_dt = sample.speeds, sample.counts, sample.dt_s
+            est = estimator.step(sp_speeds, sp_dt)
+            tr = robot.truth
+            t_s[k] = t
+            dt_s[k] = sp_dt
+            speeds[k] = sp_speeds
+            counts[k] = sp_counts
+            setpoint[k] = sp_k
+            duty[k] = du_k
+            raw[k] = estimator.raw(sp_speeds)
+            truth[k] = (tr.vx, tr.vy, tr.wz)
+            pose[k] = (tr.x, tr.y, tr.theta)
+            for kind in kinds:
+                e = est[kind]
+                means[kind][k] = e.mean
+                covs[kind][k] = e.cov
+                nis[kind][k] = e.nis
+                loglik[kind][k] = e.loglik
+        estimates = {
+            kind: EstimateArrays(means[kind], covs[kind], nis[kind], loglik[kind]) for kind in kinds
+        }
+        meta: dict[str, Any] = {
+            "road": road_name,
+            "label": road_name,
+            "seed": seed_v,
+            "source": "sim",
+            "duration_s": dur,
+            "mode": "open_loop" if open_loop_duty is not None else ("trial" if trial else "idle"),
+            "faults": [
+                {"kind": f.kind, "wheel": f.wheel, "start_s": f.start_s, "end_s": f.end_s}
+                for f in robot.faults
+            ],
+            "events": events,
+            "edges": robot.edges,
+            "core_faults": list(core.faults) if open_loop_duty is None else [],
+        }
+        if open_loop_duty is not None:
+            meta["open_loop_duty"] = float(open_loop_duty)
+        return RunRecord(
+            t_s=t_s,
+            dt_s=dt_s,
+            speeds=speeds,
+            counts=counts,
+            setpoint=setpoint,
+            duty=duty,
+            raw=raw,
+            estimates=estimates,
+            truth=truth,
+            pose=pose,
+            config=config_mod.to_dict(cfg),
+            meta=meta,
+        )
+    finally:
+        if motors is not None:
+            motors.close()
+        for e in encoders:
+            e.close()
