@@ -75,6 +75,7 @@ class Daemon:
         exit_after_trial: bool = False,
         notifier: Notifier | None = None,
         log: Callable[[str], None] | None = None,
+        debug: bool = False,
     ) -> None:
         self.cfg = cfg
         self.name = cfg.robot.name
@@ -88,6 +89,7 @@ class Daemon:
         self.notifier = notifier if notifier is not None else Notifier()
         self._log_fn = log or (lambda s: print(f"robotd[{self.name}]: {s}", file=sys.stderr))
         self._pin_factory = pin_factory
+        self.debug = debug
         self.stats = LoopStats()
         self.counters = Counters()
         self._stop = threading.Event()
@@ -140,7 +142,7 @@ class Daemon:
         text = f"{where}: {type(exc).__name__}: {exc}"
         self._errors.append(text)
         self.log(f"error in {text}; motors zeroed")
-        if not isinstance(exc, RobotdError):
+        if self.debug and not isinstance(exc, RobotdError):
             traceback.print_exception(exc, file=sys.stderr)
         self.request_stop(f"error: {where}", exit_code=1)
 
@@ -652,9 +654,12 @@ def main(args: argparse.Namespace) -> int:
             start_trial=not args.idle,
             trial_duration_s=cfg.sim.duration_s,
             exit_after_trial=not args.idle and not args.keep_running,
+            debug=bool(getattr(args, "debug", False)),
         )
     else:
-        daemon = Daemon(cfg, listen=listen, connect=connect)
+        daemon = Daemon(
+            cfg, listen=listen, connect=connect, debug=bool(getattr(args, "debug", False))
+        )
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         daemon.request_stop(signal.Signals(signum).name)

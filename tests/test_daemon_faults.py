@@ -1,0 +1,116 @@
+"""An exception in a daemon loop: motors zeroed within a period, status fault, exit non-zero.
+
+The daemon runs in this process on the simulated robot (real-clock SimFactory pins) with
+a real Zenoh session on 127.0.0.1; the failure is injected into one real component.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from typing import Any
+
+import pytest
+
+from robotd import config, messages
+from robotd.daemon import Daemon
+from robotd.sim.backend import SimFactory, SimulatedRobot
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def make(name: str) -> tuple[Daemon, SimulatedRobot]:
+    cfg = config.load(
+        None, [f"robot.name={name}", "hardware.pin_factory=mock", "commands.enabled=true"]
+    )
+    factory = SimFactory(clock="real")
+    robot = SimulatedRobot(cfg, factory)
+    d = Daemon(
+        cfg,
+        pin_factory=factory,
+        sim=robot,
+        listen=[f"tcp/127.0.0.1:{free_port()}"],
+        start_trial=True,
+        trial_duration_s=30.0,
+        log=lambda s: None,
+    )
+    return d, robot
+
+
+@pytest.mark.parametrize("where", ["control", "estimator"])
+def test_exception_in_a_loop_zeroes_motors_and_exits_1(
+    where: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    d, robot = make(f"boom{where}")
+    raised_at: list[float] = []
+    statuses: list[dict[str, Any]] = []
+
+    def boom() -> None:
+        raised_at.append(time.monotonic())
+        raise RuntimeError("injected")
+
+    if where == "control":
+        from robotd.core import ControlCore
+
+        orig = ControlCore.tick
+
+        def tick(self: ControlCore, *a: Any, **k: Any) -> Any:
+            s = orig(self, *a, **k)
+            if s.seq > 12 and not raised_at:
+                boom()
+            return s
+
+        monkeypatch.setattr(ControlCore, "tick", tick)
+    else:
+        from robotd.estimator import Estimator
+
+        orig_step = Estimator.step
+        calls = [0]
+
+        def step(self: Estimator, *a: Any, **k: Any) -> Any:
+            calls[0] += 1
+            if calls[0] > 12:
+                boom()
+            return orig_step(self, *a, **k)
+
+        monkeypatch.setattr(Estimator, "step", step)
+
+    zeroed_at: list[float] = []
+
+    def watch() -> None:  # the motor pins as the simulated robot sees them
+        moving = False
+        while not zeroed_at:
+            duties = robot.duties()
+            if any(duties):
+                moving = True
+            elif moving and raised_at:
+                zeroed_at.append(time.monotonic())
+            time.sleep(0.002)
+
+    w = threading.Thread(target=watch, daemon=True)
+    w.start()
+    result: list[int] = []
+    t = threading.Thread(target=lambda: result.append(d.run()), daemon=True)
+    t.start()
+    # an independent subscriber for the status
+    while d.session is None and t.is_alive():
+        time.sleep(0.01)
+    sub = d.session.declare_subscriber(
+        messages.key(d.name, "status"),
+        lambda s: statuses.append(messages.decode(s.payload.to_bytes())),
+    )
+    t.join(20)
+    assert not t.is_alive(), "the daemon did not exit"
+    del sub
+    w.join(1)
+    assert result == [1]
+    assert raised_at and zeroed_at, "motors never ran or were never zeroed"
+    assert zeroed_at[0] - raised_at[0] < d.cfg.period_s  # within one control period
+    states = [s["state"] for s in statuses]
+    assert states[-2:] == ["fault", "stopped"], states
+    assert any("RuntimeError: injected" in f for f in statuses[-1]["faults"])
