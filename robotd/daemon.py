@@ -552,7 +552,8 @@ class Daemon:
         if self.session is not None:
             self.session.close()
         self.notifier.close()
-        self.log(f"stopped ({self._stop_reason}), exit {self.exit_code}")
+        if threads:
+            self.log(f"stopped ({self._stop_reason}), exit {self.exit_code}")
 
 
 # --------------------------------------------------------------------------------------
