@@ -1,0 +1,175 @@
+"""``robotd plot FILE``: PNG figures of one run in the paper's style.
+
+* ``<stem>-wheels.png``: measured wheel speeds over time, with the setpoint (paper Fig. 7);
+* ``<stem>-estimates.png``: vx, vy (cm/s) and wz (rad/s) with no filter (eq. 16), KF and
+  UKF, their +-2 sigma bands, and the reference forward speed (setpoint x wheel radius,
+  21.6 cm/s for the paper's robot) (Fig. 9);
+* ``<stem>-likelihood.png``: NIS and the innovation log-likelihood over time per filter
+  (Fig. 20).
+
+FILE is a recording (.mcap) or a run file (.npz from a campaign). Needs matplotlib
+(``pip install robotd[plot]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotd.errors import InputError
+
+_COLOURS = {"none": "0.55", "kf": "tab:red", "ukf": "tab:green"}
+_NAMES = {"none": "no filter", "kf": "Kalman filter", "ukf": "unscented Kalman filter"}
+
+
+def configure(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("file", metavar="FILE", help="a recording (.mcap) or a run (.npz)")
+    parser.add_argument(
+        "--out", "-o", metavar="DIR", help="where to write (default: FILE's folder)"
+    )
+    parser.add_argument("--robot", "-r", metavar="NAME", help="the robot (default: the only one)")
+    parser.add_argument("--dpi", type=int, default=120, help="PNG resolution (default 120)")
+
+
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise InputError(
+            "robotd plot needs matplotlib, which is not installed: pip install 'robotd[plot]'"
+        ) from None
+    return plt
+
+
+def load_run(path: str | Path, robot: str | None = None) -> Any:
+    """A RunRecord from a recording (.mcap; the trial window when there is one) or a .npz."""
+    from robotd import runs
+    from robotd.laptop.mcapio import MCAP_MAGIC, read_recording, to_run_record
+
+    p = Path(path)
+    head = b""
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(8)
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a directory, expected a recording") from None
+    except OSError as e:
+        raise InputError(f"{p}: cannot read: {e}") from None
+    if head.startswith(b"PK") or p.suffix == ".npz":
+        return runs.load_npz(p)
+    if head == MCAP_MAGIC or p.suffix == ".mcap":
+        return to_run_record(read_recording(p), robot)
+    raise InputError(f"{p}: neither an MCAP recording nor a robotd .npz run file")
+
+
+def reference_m_s(run: Any) -> float | None:
+    """The forward speed the wheels are held at: setpoint (rad/s) x wheel radius (m)."""
+    active = run.setpoint[np.any(run.setpoint != 0, axis=1)]
+    if active.size == 0:
+        return None
+    radius = float(run.config.get("geometry", {}).get("wheel_radius_m", 0.033))
+    return float(np.median(active)) * radius
+
+
+def plot_run(run: Any, out_dir: Path, stem: str, *, dpi: int = 120) -> list[Path]:
+    """Write the three figures of `run`; their paths."""
+    plt = _pyplot()
+    if run.steps == 0:
+        raise InputError(f"{stem}: the run has no samples to plot")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = run.t_s
+    label = run.meta.get("label") or run.meta.get("road") or ""
+    title_tail = f" ({label})" if label else ""
+    paths: list[Path] = []
+
+    # Fig. 7: wheel speeds
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for i, w in enumerate(run.wheels):
+        ax.plot(t, run.speeds[:, i], marker=".", lw=1.2, label=w)
+    if np.any(run.setpoint):
+        ax.plot(t, run.setpoint[:, 0], "k--", lw=1, label="setpoint")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("wheel speed (rad/s)")
+    ax.set_title("Measured wheel speeds" + title_tail)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", ncol=5, fontsize="small")
+    paths.append(_save(fig, out_dir / f"{stem}-wheels.png", dpi, plt))
+
+    # Fig. 9: estimates with +-2 sigma
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
+    scale = (100.0, 100.0, 1.0)
+    units = ("cm/s", "cm/s", "rad/s")
+    names = ("$\\dot{x}$ (forward)", "$\\dot{y}$ (lateral)", "$\\dot{\\theta}$ (yaw rate)")
+    ref = reference_m_s(run)
+    for j, ax in enumerate(axes):
+        ax.plot(t, run.raw[:, j] * scale[j], color=_COLOURS["none"], lw=1, label=_NAMES["none"])
+        for kind in sorted(run.estimates, key=lambda k: (k != "kf", k)):
+            e = run.estimates[kind]
+            m = e.mean[:, j] * scale[j]
+            sd = 2.0 * np.sqrt(np.clip(e.cov[:, j, j], 0.0, None)) * scale[j]
+            colour = _COLOURS.get(kind)
+            ax.plot(t, m, color=colour, lw=1.5, label=_NAMES.get(kind, kind))
+            ax.fill_between(t, m - sd, m + sd, color=colour, alpha=0.18, lw=0)
+        if j == 0 and ref is not None:
+            ax.axhline(
+                ref * 100, color="red", ls="--", lw=1, label=f"reference {ref * 100:.1f} cm/s"
+            )
+        if j == 1:
+            ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(f"{names[j]} ({units[j]})")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize="small")
+    fig.suptitle("Estimated body velocity, +-2 sigma" + title_tail)
+    paths.append(_save(fig, out_dir / f"{stem}-estimates.png", dpi, plt))
+
+    # Fig. 20: NIS and log-likelihood
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    n = run.speeds.shape[1]
+    for kind in sorted(run.estimates, key=lambda k: (k != "kf", k)):
+        e = run.estimates[kind]
+        colour = _COLOURS.get(kind)
+        ax1.plot(t, e.nis, color=colour, lw=1.2, label=_NAMES.get(kind, kind))
+        ax2.plot(t, e.loglik, color=colour, lw=1.2, label=_NAMES.get(kind, kind))
+    ax1.axhline(n, color="k", ls=":", lw=1, label=f"expected NIS = {n}")
+    ax1.set_ylabel("NIS")
+    ax1.legend(loc="best", fontsize="small")
+    ax1.grid(True, alpha=0.3)
+    ax2.set_ylabel("log-likelihood")
+    ax2.set_xlabel("time (s)")
+    ax2.grid(True, alpha=0.3)
+    fig.suptitle("Innovation consistency and log-likelihood" + title_tail)
+    paths.append(_save(fig, out_dir / f"{stem}-likelihood.png", dpi, plt))
+    return paths
+
+
+def _save(fig: Any, path: Path, dpi: int, plt: Any) -> Path:
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=dpi)
+    except OSError as e:
+        raise InputError(f"{path}: cannot write: {e}") from None
+    finally:
+        plt.close(fig)
+    return path
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.dpi < 10:
+        raise InputError(f"--dpi must be >= 10, got {args.dpi}")
+    _pyplot()  # a clear message before reading anything when matplotlib is missing
+    p = Path(args.file)
+    run = load_run(p, args.robot)
+    out = Path(args.out) if args.out else p.parent
+    for path in plot_run(run, out, p.stem, dpi=args.dpi):
+        print(f"wrote {path}", file=sys.stderr)
+    return 0
