@@ -89,6 +89,17 @@ class Estimate:
     gated: bool = False
     skipped: bool = False
 
+    @classmethod
+    def _fast(
+        cls, mean: np.ndarray, cov: np.ndarray, nis: float, loglik: float,
+        gated: bool = False, skipped: bool = False,
+    ) -> Estimate:  # fmt: skip
+        # The generated frozen __init__ costs ~1 us (object.__setattr__ per field); the
+        # filters' hot paths fill the instance dict directly. Same object, same fields.
+        e = object.__new__(cls)
+        e.__dict__.update(mean=mean, cov=cov, nis=nis, loglik=loglik, gated=gated, skipped=skipped)
+        return e
+
 
 # --------------------------------------------------------------------------------------
 # Small dense linear algebra
@@ -195,7 +206,7 @@ class _Filter:
         return self.update(z)
 
     def _rejected(self, nis: float, loglik: float, gated: bool) -> Estimate:
-        return Estimate(self.x, self.P, nis, loglik, gated, not gated)
+        return Estimate._fast(self.x, self.P, nis, loglik, gated, not gated)
 
     def _check_z(self, z: Any) -> np.ndarray | None:
         """z as a float array, or None when it is not finite (the update is then skipped)."""
@@ -272,7 +283,7 @@ class KalmanFilter(_Filter):
         blk = self._blk
         blk[: self.dim_x, : self.dim_x] = P
         self.P = _symmetric(N.dot(blk).dot(N.T))
-        return Estimate(self.x, self.P, nis, loglik)
+        return Estimate._fast(self.x, self.P, nis, loglik)
 
 
 # --------------------------------------------------------------------------------------
@@ -308,10 +319,13 @@ class MerweScaledSigmaPoints:
         N = 2 * n + 1
         self.C = np.eye(N) - np.outer(np.ones(N), self.Wm)
         self.Cw = self.Wc[:, None] * self.C
-        self._signs1 = np.hstack([self._signs, np.ones((N, 1))])
-        # Pxz = sum_i Wc_i dX_i dZ_i^T = L (G Z), with G = (diag(Wc) signs)^T: the mean of Z
-        # cancels because the +- weights are equal.
-        self.G = (self._signs * self.Wc[:, None]).T.copy()
+        # With Lp = chol(P), the deviations are sqrt(n + lambda) * (+-columns of Lp); the
+        # factor sits in these constants so the hot path factors P itself.
+        root = math.sqrt(self.scale)
+        self._signs1 = np.hstack([root * self._signs, np.ones((N, 1))])
+        # Pxz = sum_i Wc_i dX_i dZ_i^T = Lp (G Z), with G = root (diag(Wc) signs)^T: the mean
+        # of Z cancels because the +- weights are equal.
+        self.G = root * (self._signs * self.Wc[:, None]).T
 
     @property
     def num_sigmas(self) -> int:
@@ -326,9 +340,9 @@ class MerweScaledSigmaPoints:
         L, _ = self.sqrt(P)
         return x + self._signs.dot(L.T)
 
-    def _stack(self, x: np.ndarray, L: np.ndarray, buf: np.ndarray) -> np.ndarray:
-        # rows x, x + L[:, k], x - L[:, k] in one product; buf is (n+1, n) scratch
-        buf[:-1] = L.T
+    def _stack(self, x: np.ndarray, Lp: np.ndarray, buf: np.ndarray) -> np.ndarray:
+        # sigma points x, x +- root * Lp[:, k] (Lp = chol(P)) in one product; buf: (n+1, n)
+        buf[:-1] = Lp.T
         buf[-1] = x
         return self._signs1.dot(buf)
 
@@ -404,9 +418,9 @@ class UnscentedKalmanFilter(_Filter):
         if not dt > 0:
             return
         pts = self.points
-        L, fixed = pts.sqrt(self.P)
+        Lp, fixed = _chol_fast(self.P, "UKF state covariance P")
         self.recoveries += fixed
-        Y = self._map_f(pts._stack(self.x, L, self._buf), dt)  # eq. 24
+        Y = self._map_f(pts._stack(self.x, Lp, self._buf), dt)  # eq. 24
         # unscented transform (Algorithm 3): mean sum Wm Y, covariance sum Wc dY dY^T + Q
         dY = pts.C.dot(Y)
         self.x = self.Wm.dot(Y)
@@ -418,11 +432,11 @@ class UnscentedKalmanFilter(_Filter):
         if z is None:
             return self._rejected(math.nan, math.nan, False)
         x, P, pts = self.x, self.P, self.points
-        L, fixed = pts.sqrt(P)  # sigma points redrawn around the prior
-        Z = self._map_h(pts._stack(x, L, self._buf))  # ... and mapped into measurement space
+        Lp, fixed = _chol_fast(P, "UKF state covariance P")  # sigma points redrawn ...
+        Z = self._map_h(pts._stack(x, Lp, self._buf))  # ... and mapped into measurement space
         zp = self.Wm.dot(Z)  # predicted measurement mu (eq. 25)
         S = pts.C.dot(Z).T.dot(pts.Cw.dot(Z)) + self.R  # P_phi = sum Wc dZ dZ^T + R (eq. 25)
-        Pxz = L.dot(pts.G.dot(Z))  # sum Wc dX dZ^T (eq. 27)
+        Pxz = Lp.dot(pts.G.dot(Z))  # sum Wc dX dZ^T (eq. 27)
         Ls, fixed_s = _chol_fast(S, "UKF innovation covariance S")
         Li = _inv(Ls)
         y = z - zp  # residual (eq. 26)
@@ -437,7 +451,7 @@ class UnscentedKalmanFilter(_Filter):
         W = Li.dot(Pxz.T)  # K = Pxz S^-1 = W^T Li
         self.x = x + W.T.dot(e)  # x + K y (eq. 28)
         self.P = _symmetric(P - W.T.dot(W))  # P - K S K^T (eq. 28)
-        return Estimate(self.x, self.P, nis, loglik)
+        return Estimate._fast(self.x, self.P, nis, loglik)
 
 
 # --------------------------------------------------------------------------------------
