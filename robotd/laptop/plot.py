@@ -111,14 +111,21 @@ def plot_run(run: Any, out_dir: Path, stem: str, *, dpi: int = 120) -> list[Path
     names = ("$\\dot{x}$ (forward)", "$\\dot{y}$ (lateral)", "$\\dot{\\theta}$ (yaw rate)")
     ref = reference_m_s(run)
     for j, ax in enumerate(axes):
-        ax.plot(t, run.raw[:, j] * scale[j], color=_COLOURS["none"], lw=1, label=_NAMES["none"])
+        curves = [run.raw[:, j] * scale[j]]
+        widest = 0.0
+        ax.plot(t, curves[0], color=_COLOURS["none"], lw=1, label=_NAMES["none"])
         for kind in sorted(run.estimates, key=lambda k: (k != "kf", k)):
             e = run.estimates[kind]
             m = e.mean[:, j] * scale[j]
             sd = 2.0 * np.sqrt(np.clip(e.cov[:, j, j], 0.0, None)) * scale[j]
             colour = _COLOURS.get(kind)
-            ax.plot(t, m, color=colour, lw=1.5, label=_NAMES.get(kind, kind))
+            ls = "--" if kind == "kf" else "-"  # the KF and UKF coincide on a linear model
+            ax.plot(t, m, color=colour, lw=1.5, ls=ls, label=_NAMES.get(kind, kind))
             ax.fill_between(t, m - sd, m + sd, color=colour, alpha=0.18, lw=0)
+            curves.append(m)
+            if np.isfinite(sd).any():
+                widest = max(widest, float(np.nanmedian(sd)))
+        _clip_to_curves(ax, curves, widest, (1.0, 1.0, 0.05)[j])
         if j == 0 and ref is not None:
             ax.axhline(
                 ref * 100, color="red", ls="--", lw=1, label=f"reference {ref * 100:.1f} cm/s"
@@ -138,8 +145,9 @@ def plot_run(run: Any, out_dir: Path, stem: str, *, dpi: int = 120) -> list[Path
     for kind in sorted(run.estimates, key=lambda k: (k != "kf", k)):
         e = run.estimates[kind]
         colour = _COLOURS.get(kind)
-        ax1.plot(t, e.nis, color=colour, lw=1.2, label=_NAMES.get(kind, kind))
-        ax2.plot(t, e.loglik, color=colour, lw=1.2, label=_NAMES.get(kind, kind))
+        ls = "--" if kind == "kf" else "-"
+        ax1.plot(t, e.nis, color=colour, lw=1.2, ls=ls, label=_NAMES.get(kind, kind))
+        ax2.plot(t, e.loglik, color=colour, lw=1.2, ls=ls, label=_NAMES.get(kind, kind))
     ax1.axhline(n, color="k", ls=":", lw=1, label=f"expected NIS = {n}")
     ax1.set_ylabel("NIS")
     ax1.legend(loc="best", fontsize="small")
@@ -150,6 +158,26 @@ def plot_run(run: Any, out_dir: Path, stem: str, *, dpi: int = 120) -> list[Path
     fig.suptitle("Innovation consistency and log-likelihood" + title_tail)
     paths.append(_save(fig, out_dir / f"{stem}-likelihood.png", dpi, plt))
     return paths
+
+
+def _clip_to_curves(ax: Any, curves: list[np.ndarray], band: float, min_span: float) -> None:
+    """Keep the means readable when a +-2 sigma band is far wider than they vary
+    (vy: the wheel speeds do not observe it, so its variance grows without bound)."""
+    data = np.concatenate([c[np.isfinite(c)] for c in curves]) if curves else np.array([])
+    if data.size == 0:
+        return
+    lo, hi = float(data.min()), float(data.max())
+    span = max(hi - lo, min_span)
+    if band > 3.0 * span:
+        ax.set_ylim(lo - span, hi + span)
+        ax.text(
+            0.02,
+            0.03,
+            "+-2 sigma band wider than the axes",
+            transform=ax.transAxes,
+            fontsize="small",
+            color="0.35",
+        )
 
 
 def _save(fig: Any, path: Path, dpi: int, plt: Any) -> Path:
