@@ -297,7 +297,7 @@ def run_campaign(
                 done(run_task(t))
         else:
             ctx = mp.get_context("spawn")
-            chunk = max(1, min(16, len(tasks) // (jobs * 8)))
+            chunk = max(1, min(4, len(tasks) // (jobs * 16)))
             pool = ctx.Pool(min(jobs, len(tasks)), initializer=_init_worker)
             try:
                 for res in pool.imap_unordered(run_task, tasks, chunksize=chunk):
