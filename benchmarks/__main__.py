@@ -29,6 +29,7 @@ ORDER = (
     "bench_realtime",
     "bench_fleet",
     "bench_campaign",
+    "bench_sim",
 )
 
 

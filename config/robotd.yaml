@@ -46,3 +46,9 @@ hardware:
 commands:
   enabled: false              # commands that move motors are off by default on hardware
   twist: {enabled: false, timeout_s: 0.5}
+
+sim:                          # the simulated robot (robotd sim, campaigns); docs/simulator.md
+  road: normal                # normal | ice | sand | blocked | grid (paper section 6)
+  seed: 0                     # same seed, same run, bit for bit (virtual time)
+  duration_s: 10
+  substeps: 20                # physics steps per control period

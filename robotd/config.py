@@ -156,10 +156,11 @@ class ControlConfig:
 
     rate_hz: float = field(default=10.0, metadata=_check(positive))
     setpoint_rad_s: float = 6.54
-    kp: float = field(default=0.05, metadata=_check(non_negative))
-    ki: float = field(default=0.4, metadata=_check(non_negative))
+    #: Defaults tuned on the simulated robot (docs/simulator.md): 6.54 rad/s within 2% after 1 s.
+    kp: float = field(default=0.02, metadata=_check(non_negative))
+    ki: float = field(default=0.45, metadata=_check(non_negative))
     #: Feedforward in duty per rad/s (about 1 / no-load speed at full duty).
-    feedforward: float = field(default=0.08, metadata=_check(non_negative))
+    feedforward: float = field(default=0.081, metadata=_check(non_negative))
     duty_limit: float = field(default=1.0, metadata=_check(unit_interval))
 
 
@@ -268,6 +269,8 @@ class SimConfig:
     duration_s: float = field(default=10.0, metadata=_check(positive))
     #: Physics sub-steps per control period (edges are timed within each).
     substeps: int = field(default=20, metadata=_check(positive))
+    #: Real-time mode: the simulator thread advances the robot this often (seconds).
+    realtime_period_s: float = field(default=0.001, metadata=_check(positive))
 
 
 @dataclass(frozen=True)

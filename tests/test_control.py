@@ -45,8 +45,11 @@ def simulate(
 
 
 def test_defaults_from_config() -> None:
-    g = PIGains.from_config(config.load(None).control)
-    assert (g.kp, g.ki, g.feedforward, g.duty_limit) == (0.05, 0.4, 0.08, 1.0)
+    c = config.load(None).control
+    g = PIGains.from_config(c)
+    assert (g.kp, g.ki, g.feedforward, g.duty_limit) == (c.kp, c.ki, c.feedforward, c.duty_limit)
+    # the defaults tuned on the simulated robot (docs/simulator.md)
+    assert (c.kp, c.ki, c.feedforward) == (0.02, 0.45, 0.081)
 
 
 def test_pure_step_terms() -> None:

@@ -60,7 +60,7 @@ class SimPin(MockPWMPin):
     def _change_state(self, value: Any) -> bool:
         if self._state != value:
             self._state = value
-            self._last_change = self._factory.ticks()
+            self._last_change = self._factory._clock()
             return True
         return False
 

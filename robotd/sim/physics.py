@@ -299,10 +299,12 @@ class RobotPhysics:
         G: list[float] = [0.0] * n
         for i in range(n):
             N = 0.0 if lifted[i] else n_each
-            crr = road.crr
+            climb = 0.0
             if hole is not None and hole[i]:
+                # over a hole: less load, and the wheel must climb the far edge with its
+                # share of the weight
+                climb = road.grid.climb_crr * N * r  # type: ignore[union-attr]
                 N *= road.grid.load_factor  # type: ignore[union-attr]
-                crr += road.grid.climb_crr  # type: ignore[union-attr]
             muN = mu[i] * N
             wi = w[i]
             si = r * wi - (vx - wz * yw[i])
@@ -313,7 +315,7 @@ class RobotPhysics:
             fy = -muN * lat * tu
             gi = muN * (1.0 - ts * ts) / c
             hi = muN * lat * (1.0 - tu * tu) / c
-            tc = crr * N * r
+            tc = road.crr * N * r + climb
             tr = math.tanh(wi / reps)
             sFx += fx
             sFy += fy

@@ -74,7 +74,7 @@ class Brick:
     #: the robot's left flank ``slip_depth_m`` behind the bumper, ``overlap_m`` deep.
     slip_s: tuple[float, float] = (4.0, 6.0)
     slip_depth_m: float = 0.012
-    overlap_m: float = 0.002
+    overlap_m: float = 0.006
     #: Friction of the brick's edge against the flank (it digs in and brakes).
     flank_friction: float = 0.8
 
@@ -85,14 +85,14 @@ class GridHoles:
 
     Holes start ``start_m`` ahead, repeat every ``pitch_m`` and are ``length_m`` long.
     A wheel over a hole carries ``load_factor`` of its load and must climb the edge
-    (rolling-resistance coefficient ``climb_crr``).
+    (torque ``climb_crr`` x its full load x wheel radius).
     """
 
-    start_m: tuple[float, float] = (0.15, 0.35)
+    start_m: tuple[float, float] = (0.25, 0.45)
     pitch_m: tuple[float, float] = (0.07, 0.10)
     length_m: tuple[float, float] = (0.025, 0.04)
     load_factor: float = 0.35
-    climb_crr: float = 1.6
+    climb_crr: float = 1.1
 
 
 @dataclass(frozen=True)
@@ -176,7 +176,7 @@ ROADS: dict[str, Road] = {
             rate_hz=1.0,
             window_s=(0.3, 5.0),
             duration_s=(0.25, 0.55),
-            strength=(0.95, 1.15),
+            strength=(1.0, 1.25),
             wheel_weights={"FL": 4.0, "FR": 0.5, "RR": 0.5, "RL": 4.0},
         ),
     ),
