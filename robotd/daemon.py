@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import queue
 import signal
+import socket
 import sys
 import threading
 import time
@@ -35,7 +37,7 @@ from robotd import messages
 from robotd.config import Config
 from robotd.errors import RobotdError
 from robotd.sdnotify import Notifier
-from robotd.timing import DeadlineScheduler, LoopStats
+from robotd.timing import DeadlineScheduler, LoopStats, set_realtime_priority
 
 #: Bounded queues between the threads (samples, payloads); a full queue drops, never blocks.
 SAMPLE_QUEUE = 64
@@ -273,7 +275,17 @@ class Daemon:
     # threads
     # ---------------------------------------------------------------------------------
 
+    def _realtime(self, control: bool = False) -> None:
+        """Put the calling thread under SCHED_FIFO (``control.realtime_priority``; the
+        other Python threads one below the control thread, so that none holding the GIL
+        is kept off a core by ordinary processes); log once if the OS refuses."""
+        prio = self.cfg.control.realtime_priority
+        why = set_realtime_priority(prio if control or prio == 0 else max(1, prio - 1))
+        if why:
+            self.log(f"threads at ordinary priority: {why}", key="rt-priority", every_s=1e9)
+
     def _control_loop(self) -> None:
+        self._realtime(control=True)
         sched = DeadlineScheduler(
             self.cfg.period_s, sleep=self._stop.wait, stopped=self._stop.is_set
         )
@@ -338,6 +350,7 @@ class Daemon:
     def _estimator_loop(self) -> None:
         from robotd.estimator import Estimator
 
+        self._realtime()
         try:
             est = Estimator(self.cfg)
             while True:
@@ -389,6 +402,7 @@ class Daemon:
             self.log("publisher is behind: message dropped", key="drop-pub")
 
     def _publisher_loop(self) -> None:
+        self._realtime()
         try:
             while True:
                 item = self._outbox.get()
@@ -493,6 +507,7 @@ class Daemon:
                 f"running at {self.cfg.control.rate_hz:g} Hz, filters {', '.join(self.cfg.filter.kinds)}; "
                 f"commands {'enabled' if self.cfg.commands.enabled else 'disabled'}"
             )
+            self._realtime()  # the main thread too: it takes the GIL every 50 ms
             self._supervise(threads)
         except BaseException as e:
             if isinstance(e, (KeyboardInterrupt, SystemExit)):
@@ -590,6 +605,11 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
             "--idle", action="store_true", help="do not start a trial; wait for commands"
         )
         parser.add_argument(
+            "--watch",
+            action="store_true",
+            help="show the live view of `robotd watch` for this robot in this terminal",
+        )
+        parser.add_argument(
             "--keep-running",
             action="store_true",
             help="keep running after the trial ends (until SIGTERM/Ctrl-C)",
@@ -644,6 +664,10 @@ def main(args: argparse.Namespace) -> int:
         from robotd.sim.faults import parse_fault
 
         faults = [parse_fault(f) for f in args.fault]
+        view = None
+        if args.watch:
+            view = LocalWatch(cfg, listen)
+            listen = list(view.listen)
         factory = SimFactory(clock="real")
         robot = SimulatedRobot(cfg, factory, road=cfg.sim.road, seed=cfg.sim.seed, faults=faults)
         daemon = Daemon(
@@ -656,8 +680,12 @@ def main(args: argparse.Namespace) -> int:
             trial_duration_s=cfg.sim.duration_s,
             exit_after_trial=not args.idle and not args.keep_running,
             debug=bool(getattr(args, "debug", False)),
+            log=view.log if view is not None else None,
         )
+        if view is not None:
+            view.start()
     else:
+        view = None
         daemon = Daemon(
             cfg, listen=listen, connect=connect, debug=bool(getattr(args, "debug", False))
         )
@@ -667,4 +695,76 @@ def main(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    return daemon.run()
+    try:
+        return daemon.run()
+    finally:
+        if view is not None:
+            view.close()
+
+
+class LocalWatch:
+    """``robotd sim --watch``: the watch view of this robot, over Zenoh on loopback.
+
+    The daemon listens on a loopback port (one is picked when no ``--listen`` is given)
+    and a second session connects to it, so the screen shows exactly what a laptop's
+    ``robotd watch`` would receive. The daemon's log lines are drawn under the view.
+    """
+
+    def __init__(self, cfg: Config, listen: Sequence[str]) -> None:
+        import collections
+
+        self.cfg = cfg
+        if listen:
+            self.listen = tuple(listen)
+        else:
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+            self.listen = (f"tcp/127.0.0.1:{port}",)
+        self.connect = self.listen[0].replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+        self._lines: collections.deque[str] = collections.deque(maxlen=6)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def log(self, text: str) -> None:
+        self._lines.append(f"robotd[{self.cfg.robot.name}]: {text}")
+        if self._thread is None or not self._thread.is_alive():
+            print(self._lines[-1], file=sys.stderr)
+
+    def footer(self) -> str:
+        return "".join(f"{line}\n" for line in self._lines)
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="robotd-watch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from robotd.laptop import watch
+        from robotd.laptop.bus import RobotBus
+        from robotd.transport import open_session
+
+        zcfg = dataclasses.replace(self.cfg.zenoh, listen=(), connect=(), mode="peer")
+        try:
+            with open_session(zcfg, connect=(self.connect,)) as session:
+                bus = RobotBus(session, (self.cfg.robot.name,)).start()
+                try:
+                    watch.run(
+                        bus,
+                        out=sys.stdout,
+                        as_json=False,
+                        count=None,
+                        duration_s=None,
+                        robots=(self.cfg.robot.name,),
+                        stop=self._stop,
+                        footer=self.footer,
+                    )
+                finally:
+                    bus.close()
+        except Exception as e:  # the view is a convenience; the daemon goes on
+            print(f"robotd: live view stopped: {e}", file=sys.stderr)
+
+    def close(self) -> None:
+        time.sleep(0.3)  # let the last status reach the view
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)

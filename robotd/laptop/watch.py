@@ -13,7 +13,9 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -202,8 +204,13 @@ def run(
     duration_s: float | None,
     robots: tuple[str, ...] = (),
     redraw_s: float = 0.1,
+    stop: threading.Event | None = None,
+    footer: Callable[[], str] | None = None,
 ) -> int:
-    """Watch until `count` estimates, `duration_s`, or Ctrl-C; returns the exit code."""
+    """Watch until `count` estimates, `duration_s`, `stop` is set, or Ctrl-C.
+
+    `footer` (if given) is drawn under the robots, e.g. the local daemon's log lines.
+    """
     state = WatchState()
     start = time.monotonic()
     last_draw = 0.0
@@ -212,6 +219,8 @@ def run(
     while True:
         now = time.monotonic()
         if duration_s is not None and now - start >= duration_s:
+            break
+        if stop is not None and stop.is_set():
             break
         ev = bus.next_event(0.05)
         while ev is not None:
@@ -224,20 +233,28 @@ def run(
                     out.flush()
             if count is not None and state.estimates >= count:
                 if not as_json:
-                    _draw(out, state, robots, tty)
+                    _draw(out, state, robots, tty, footer)
                 return 0
             ev = bus.next_event(0.0)
         now = time.monotonic()
         if not as_json and ((dirty and now - last_draw >= redraw_s) or now - last_draw >= 1.0):
-            _draw(out, state, robots, tty)
+            _draw(out, state, robots, tty, footer)
             last_draw, dirty = now, False
     if not as_json:
-        _draw(out, state, robots, tty)
+        _draw(out, state, robots, tty, footer)
     return 0
 
 
-def _draw(out: TextIO, state: WatchState, robots: tuple[str, ...], tty: bool) -> None:
+def _draw(
+    out: TextIO,
+    state: WatchState,
+    robots: tuple[str, ...],
+    tty: bool,
+    footer: Callable[[], str] | None = None,
+) -> None:
     text = state.render(time.time_ns(), robots)
+    if footer is not None:
+        text += footer()
     out.write((_CLEAR if tty else "") + text)
     out.flush()
 
