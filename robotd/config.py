@@ -57,6 +57,11 @@ def unit_interval(v: Any) -> str | None:
     return None if 0 <= v <= 1 else f"must be in [0, 1], got {v!r}"
 
 
+def rt_priority(v: Any) -> str | None:
+    ok = isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 99
+    return None if ok else f"must be 0 (off) or a SCHED_FIFO priority 1-99, got {v!r}"
+
+
 def one_of(options: tuple[str, ...]) -> Callable[[Any], str | None]:
     def check(v: Any) -> str | None:
         if v in options:
@@ -162,6 +167,10 @@ class ControlConfig:
     #: Feedforward in duty per rad/s (about 1 / no-load speed at full duty).
     feedforward: float = field(default=0.081, metadata=_check(non_negative))
     duty_limit: float = field(default=1.0, metadata=_check(unit_interval))
+    #: SCHED_FIFO priority of the daemon's control thread; its other Python threads run one
+    #: below, so none holding the GIL waits behind ordinary processes (docs/performance.md).
+    #: 1-99; 0 = ordinary scheduling. If the OS refuses, one log line and ordinary priority.
+    realtime_priority: int = field(default=10, metadata=_check(rt_priority))
 
 
 @dataclass(frozen=True)

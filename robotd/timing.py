@@ -10,7 +10,9 @@ drive it with a fake clock.
 
 from __future__ import annotations
 
+import errno
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -81,6 +83,33 @@ class DeadlineScheduler:
         tick = Tick(self._k, deadline, now, now - deadline, overrun, missed)
         self._k += 1 + missed  # the next deadline is still ahead of now
         return tick
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """Put the calling thread under ``SCHED_FIFO`` at `priority` (1-99); 0 changes nothing.
+
+    Returns None when done (or for 0), else one line saying why not: the OS refused
+    (no ``CAP_SYS_NICE``, ``RLIMIT_RTPRIO`` too low, systemd ``RestrictRealtime=yes``) or
+    the platform has no ``SCHED_FIFO``. A real-time thread preempts ordinary processes,
+    so its wake-up is not delayed by whatever else keeps the cores busy.
+    """
+    if priority == 0:
+        return None
+    if not 1 <= priority <= 99:
+        raise ValueError(f"priority must be 0 or 1-99, got {priority!r}")
+    policy = getattr(os, "SCHED_FIFO", None)
+    if policy is None or not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO is not available on this platform"
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))  # 0: the calling thread
+    except OSError as e:
+        if e.errno == errno.EPERM:
+            return (
+                f"SCHED_FIFO priority {priority} not permitted (needs CAP_SYS_NICE or "
+                f"RLIMIT_RTPRIO >= {priority}, and no systemd RestrictRealtime=yes)"
+            )
+        return f"SCHED_FIFO priority {priority} refused: {e.strerror or e}"
+    return None
 
 
 class LoopStats:

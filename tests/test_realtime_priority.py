@@ -1,0 +1,137 @@
+"""control.realtime_priority: SCHED_FIFO for the daemon's threads, refused cleanly when not allowed."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from robotd import config
+from robotd.errors import ConfigError
+from robotd.timing import set_realtime_priority
+
+ROOT = Path(__file__).resolve().parents[1]
+linux_only = pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="needs SCHED_FIFO (Linux)")
+
+
+def _in_thread(priority: int) -> tuple[str | None, int, int]:
+    """set_realtime_priority in a fresh thread: (result, policy, priority) seen by that thread."""
+    out: list[tuple[str | None, int, int]] = []
+
+    def body() -> None:
+        why = set_realtime_priority(priority)
+        out.append((why, os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    return out[0]
+
+
+def test_config_key_defaults_and_validation() -> None:
+    assert config.load(None).control.realtime_priority == 10
+    assert config.load(None, ["control.realtime_priority=0"]).control.realtime_priority == 0
+    for bad in ("100", "-1", "2.5", "true"):
+        with pytest.raises(ConfigError) as e:
+            config.load(None, [f"control.realtime_priority={bad}"])
+        assert "control.realtime_priority" in str(e.value.problems)
+
+
+def test_zero_changes_nothing_and_bad_priority_raises() -> None:
+    before = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    assert set_realtime_priority(0) is None
+    if before is not None:
+        assert os.sched_getscheduler(0) == before
+    with pytest.raises(ValueError):
+        set_realtime_priority(100)
+
+
+@linux_only
+def test_thread_gets_fifo_when_permitted_else_a_reason() -> None:
+    why, policy, prio = _in_thread(7)
+    if why is None:
+        assert (policy, prio) == (os.SCHED_FIFO, 7)
+    else:  # not root and no RLIMIT_RTPRIO: the reason names what is missing
+        assert "RLIMIT_RTPRIO" in why
+        assert policy != os.SCHED_FIFO
+    assert os.sched_getscheduler(0) != os.SCHED_FIFO  # only that thread changed
+
+
+@linux_only
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to drop to an unprivileged user")
+def test_refused_for_an_unprivileged_user() -> None:
+    code = (
+        "import os, resource\n"
+        "from robotd.timing import set_realtime_priority\n"
+        "resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))\n"
+        "os.setgid(65534); os.setuid(65534)\n"
+        "print(set_realtime_priority(10))\n"
+        "print(os.sched_getscheduler(0) == os.SCHED_FIFO)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=30, env=env, cwd="/"
+    )
+    assert r.returncode == 0, r.stderr
+    why, fifo = r.stdout.strip().splitlines()
+    assert "not permitted" in why and "RLIMIT_RTPRIO" in why
+    assert fifo == "False"
+
+
+def _policies(pid: int) -> list[tuple[int, int]]:
+    """(rt_priority, policy) of every thread of `pid` (fields 40 and 41 of stat(5))."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            text = (task / "stat").read_text()
+        except OSError:
+            continue
+        f = text[text.rindex(")") + 2 :].split()
+        out.append((int(f[37]), int(f[38])))
+    return out
+
+
+@linux_only
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root or RLIMIT_RTPRIO here")
+@pytest.mark.parametrize("priority", [10, 0])
+def test_daemon_threads_run_fifo(priority: int) -> None:
+    """robotd sim: control thread at the priority, its other Python threads one below;
+    Zenoh's own threads and everything with priority 0 stay ordinary."""
+    cmd = [sys.executable, "-m", "robotd", "sim", "--idle", "--listen", "tcp/127.0.0.1:0"]
+    cmd += ["--set", f"control.realtime_priority={priority}"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    up = threading.Event()
+
+    def read() -> None:
+        for line in p.stderr or []:
+            lines.append(line)
+            if "running at" in line:
+                up.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert up.wait(20), "".join(lines)
+        time.sleep(0.5)  # the main thread sets its priority right after that line
+        seen = _policies(p.pid)
+    finally:
+        p.terminate()
+        p.wait(timeout=10)
+        reader.join(timeout=5)
+    err = "".join(lines)
+    assert p.returncode == 0, err
+    fifo = sorted(prio for prio, pol in seen if pol == os.SCHED_FIFO)
+    if priority:
+        # main, estimator, publisher at 9; control at 10
+        assert fifo == [9, 9, 9, 10], seen
+        assert any(pol != os.SCHED_FIFO for _, pol in seen)  # Zenoh's threads
+    else:
+        assert fifo == [], seen
+    assert "ordinary priority" not in err
