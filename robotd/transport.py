@@ -22,6 +22,16 @@ if TYPE_CHECKING:
     import zenoh
 
 
+#: Transmit-queue tuning robotd applies unless a ``config_file`` sets its own. Telemetry is
+#: put with congestion control DROP from the publisher thread (never the control loop);
+#: Zenoh's default waits only 1 ms for a free batch before dropping, which loses samples
+#: on a loaded 2-core machine, so robotd waits up to 20 ms and keeps 8 data batches.
+TX_TUNING: dict[str, Any] = {
+    "transport/link/tx/queue/congestion_control/drop/wait_before_drop": 20000,
+    "transport/link/tx/queue/size/data": 8,
+}
+
+
 def settings(
     zcfg: ZenohConfig, *, listen: Sequence[str] = (), connect: Sequence[str] = ()
 ) -> dict[str, Any]:
@@ -46,7 +56,7 @@ def settings(
         multicast = False
     if multicast is not None:
         out["scouting/multicast/enabled"] = bool(multicast)
-    return out
+    return out | TX_TUNING
 
 
 def zenoh_config(
@@ -71,7 +81,10 @@ def zenoh_config(
     except zenoh.ZError as e:
         where = f"zenoh.config_file ({source})" if source else "zenoh"
         raise ConfigError([f"{where}: Zenoh rejected the configuration: {e}"]) from None
+    defaults = zenoh.Config()
     for path, v in values.items():
+        if path in TX_TUNING and conf.get_json(path) != defaults.get_json(path):
+            continue  # the file tunes this itself
         try:
             conf.insert_json5(path, json.dumps(v))
         except zenoh.ZError as e:

@@ -27,7 +27,7 @@ def zcfg(**over: object) -> config.ZenohConfig:
 
 
 def test_scouting_is_on_by_default_and_off_with_endpoints() -> None:
-    assert transport.settings(zcfg()) == {"mode": "peer"}
+    assert transport.settings(zcfg()) == {"mode": "peer", **transport.TX_TUNING}
     s = transport.settings(zcfg(), listen=["tcp/127.0.0.1:7001"])
     assert s["scouting/multicast/enabled"] is False
     assert s["listen/endpoints"] == ["tcp/127.0.0.1:7001"]
@@ -38,6 +38,18 @@ def test_scouting_is_on_by_default_and_off_with_endpoints() -> None:
     assert s["scouting/multicast/enabled"] is True
     s = transport.settings(zcfg(multicast_scouting=False))
     assert s["scouting/multicast/enabled"] is False
+
+
+def test_tx_tuning_applied_unless_the_file_sets_it(tmp_path: Path) -> None:
+    key = "transport/link/tx/queue/congestion_control/drop/wait_before_drop"
+    conf = transport.zenoh_config(zcfg())
+    assert json.loads(conf.get_json(key)) == transport.TX_TUNING[key]
+    f = tmp_path / "z.json5"
+    f.write_text(
+        "{transport: {link: {tx: {queue: {congestion_control: {drop: {wait_before_drop: 3000}}}}}}}"
+    )
+    conf = transport.zenoh_config(zcfg(config_file=str(f)))
+    assert json.loads(conf.get_json(key)) == 3000
 
 
 def test_command_line_endpoints_add_to_the_config_without_repeats() -> None:
