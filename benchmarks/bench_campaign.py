@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -25,6 +26,8 @@ Each run is `robotd.sim.virtual.run_virtual` (simulated robot in virtual time, q
 decoded, PI loop, KF and UKF) in a spawn worker; the campaign uses every core. The per-run time
 of the simulator dominates; worker start-up (importing numpy and robotd in each spawned
 process) adds about a second per worker, which makes the quick-mode extrapolation pessimistic.
+The machine is shared: wall times include other processes' load, so the CPU-time rows
+(RUSAGE_CHILDREN of the spawn workers) give the figure for idle cores alongside.
 The analysis figure is loading every .npz plus ANOVA/RMSE/NEES/NIS (scipy), without figures.
 """
 
@@ -33,12 +36,20 @@ GOAL_1000_S = 300.0
 GOAL_20_S = 60.0
 
 
-def _campaign(runs_per_road: int, out: Path, analyze: bool) -> tuple[float, float, int]:
-    """(runs wall s, analysis wall s, runs done)."""
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and its finished children."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
+def _campaign(runs_per_road: int, out: Path, analyze: bool) -> tuple[float, float, int, float]:
+    """(runs wall s, analysis wall s, runs done, CPU s of the runs incl. worker start-up)."""
     from robotd import config
     from robotd.study.analyze import run_analysis
     from robotd.study.campaign import run_campaign
 
+    c0 = _cpu_s()
     t0 = time.perf_counter()
     rec = run_campaign(
         config.load(),
@@ -51,6 +62,7 @@ def _campaign(runs_per_road: int, out: Path, analyze: bool) -> tuple[float, floa
         progress=sys.stderr.isatty(),
     )
     t_runs = time.perf_counter() - t0
+    cpu = _cpu_s() - c0
     if rec["failed"]:
         raise RuntimeError(f"{len(rec['failed'])} runs failed, first: {rec['failed'][0]['error']}")
     t_an = 0.0
@@ -58,7 +70,7 @@ def _campaign(runs_per_road: int, out: Path, analyze: bool) -> tuple[float, floa
         t1 = time.perf_counter()
         run_analysis([out], out, figures=False, report=False, order=ROADS, progress=False)
         t_an = time.perf_counter() - t1
-    return t_runs, t_an, int(rec["completed"])
+    return t_runs, t_an, int(rec["completed"]), cpu
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:
@@ -69,7 +81,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         if quick:
-            t_runs, t_an, n = _campaign(4, Path(tmp) / "c20", analyze=True)
+            t_runs, t_an, n, cpu = _campaign(4, Path(tmp) / "c20", analyze=True)
             rows.append(
                 {
                     "name": f"{n} runs of 10 s, wall ({cores} cores)",
@@ -99,7 +111,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
                 }
             )
         else:
-            t_runs, t_an, n = _campaign(200, Path(tmp) / "c1000", analyze=True)
+            t_runs, t_an, n, cpu = _campaign(200, Path(tmp) / "c1000", analyze=True)
             rows.append(
                 {
                     "name": f"{n} runs of 10 s, wall ({cores} cores), measured",
@@ -118,7 +130,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
                     "ok": t_an <= 60.0,
                 }
             )
-            t20, _, n20 = _campaign(4, Path(tmp) / "c20", analyze=False)
+            t20, _, n20, _ = _campaign(4, Path(tmp) / "c20", analyze=False)
             rows.append(
                 {
                     "name": f"{n20} runs of 10 s, wall ({cores} cores)",
@@ -128,6 +140,26 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
                     "ok": t20 < GOAL_20_S,
                 }
             )
+        per_run = cpu / n
+        rows.append(
+            {
+                "name": "CPU seconds per 10 s run (workers incl. start-up)",
+                "value": per_run,
+                "unit": "s",
+                "goal": "<= 0.5 s",
+                "ok": per_run <= 0.5,
+            }
+        )
+        idle = per_run * 1000 / cores
+        rows.append(
+            {
+                "name": f"1000 runs on {cores} idle cores, from CPU time (derived)",
+                "value": idle,
+                "unit": "s",
+                "goal": f"<= {GOAL_1000_S:.0f} s (minutes)",
+                "ok": idle <= GOAL_1000_S,
+            }
+        )
         rows.append(
             {
                 "name": "simulated seconds per wall second (campaign)",

@@ -334,3 +334,12 @@ def test_recording_without_estimates_is_refiltered_offline(tmp_path: Path) -> No
     assert np.isfinite(loaded.estimates["ukf"].mean).all()
     s = analyze.analyze_road("ice", [loaded]).summary
     assert s["kinds"] == ["kf", "ukf"] and s["nis"]["ukf"]["n"] == run.steps
+
+
+def test_scale_to_truth_finds_a_known_yaw_factor() -> None:
+    run = make_run("grid", 0)
+    run.raw = run.truth * np.array([1.0, 0.0, 0.5])  # eq. 16 reporting half the yaw rate
+    s = analyze.analyze_road("grid", [run]).summary
+    assert s["scale_to_truth"]["raw"][0] == pytest.approx(1.0)
+    assert s["scale_to_truth"]["raw"][1] is None  # vy estimate identically zero
+    assert s["scale_to_truth"]["raw"][2] == pytest.approx(2.0)

@@ -174,6 +174,17 @@ def integrate_pose(vel: np.ndarray, dt_s: np.ndarray, pose0: np.ndarray) -> np.n
     return out
 
 
+def _gain(est: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per column, g minimising sum (truth - g * est)^2 (NaN where est is all zero)."""
+    e = np.asarray(est, dtype=float)
+    t = np.asarray(truth, dtype=float)
+    ok = np.isfinite(e) & np.isfinite(t)
+    num = np.where(ok, e * t, 0.0).sum(axis=0)
+    den = np.where(ok, e * e, 0.0).sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 1e-12, num / np.where(den > 0, den, 1.0), np.nan)
+
+
 def linear_trend(t: np.ndarray, y: np.ndarray) -> float | None:
     """Least-squares slope dy/dt over finite points, or None."""
     t = np.asarray(t, dtype=float)
@@ -291,6 +302,13 @@ def analyze_road(
         "medians": {w: _finite(np.nanmedian(speeds[:, j])) for j, w in enumerate(wheels)},
         "means": {w: _finite(np.nanmean(speeds[:, j])) for j, w in enumerate(wheels)},
     }
+    faults: dict[str, int] = {}
+    for r in runs:
+        for f in (r.meta or {}).get("core_faults") or []:
+            kind = str(f).split(":", 1)[0]
+            faults[kind] = faults.get(kind, 0) + 1
+    s["faulted_runs"] = sum(1 for r in runs if (r.meta or {}).get("core_faults"))
+    s["faults"] = faults
     present = [k for k in kinds if all(k in r.estimates for r in runs)]
     s["kinds"] = present
 
@@ -304,6 +322,9 @@ def analyze_road(
         s["rmse"] = {k: _vec(rmse(e, truth)) for k, e in ests.items()}
         s["bias"] = {k: _vec(np.nanmean(e - truth, axis=0)) for k, e in ests.items()}
         s["truth_mean"] = _vec(np.nanmean(truth, axis=0))
+        # the factor that best maps each estimate onto the truth (least squares through 0):
+        # 1 = right scale; for wz this is the "effective track" correction of skid-steer
+        s["scale_to_truth"] = {k: _vec(_gain(e, truth)) for k, e in ests.items()}
         nees_full: dict[str, Any] = {}
         nees_obs: dict[str, Any] = {}
         for k in present:

@@ -23,6 +23,8 @@ if TYPE_CHECKING:
     from robotd.study.analyze import RoadAnalysis
 
 COLORS = {"raw": "0.55", "kf": "tab:red", "ukf": "tab:green", "truth": "black"}
+#: KF dashed over UKF solid: on the paper's linear model they coincide, and both stay visible.
+STYLES = {"raw": "-", "kf": "--", "ukf": "-", "truth": "-"}
 LABELS = {"raw": "no filter (eq. 16)", "kf": "KF", "ukf": "UKF", "truth": "ground truth"}
 UNITS = {"vx": "m/s", "vy": "m/s", "wz": "rad/s"}
 COMPONENTS = ("vx", "vy", "wz")
@@ -111,10 +113,10 @@ def estimates(run: RunRecord, path: Path, road: str) -> Path:
     ref = reference_velocity(run)
     for i, (ax, c) in enumerate(zip(axes, COMPONENTS, strict=True)):
         ax.plot(t, run.raw[:, i], color=COLORS["raw"], lw=1, label=LABELS["raw"])
-        for k in ("kf", "ukf"):
+        for k in ("ukf", "kf"):  # KF dashed on top of UKF
             if k in run.estimates:
                 e = run.estimates[k]
-                ax.plot(t, e.mean[:, i], color=COLORS[k], lw=1.3, label=LABELS[k])
+                ax.plot(t, e.mean[:, i], color=COLORS[k], lw=1.3, ls=STYLES[k], label=LABELS[k])
                 if k == "ukf" and i != 1:
                     sd = np.sqrt(np.maximum(e.cov[:, i, i], 0))
                     ax.fill_between(
@@ -278,9 +280,11 @@ def loglik(roads: dict[str, RoadAnalysis], path: Path) -> Path:
     axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
     for ax, ra in zip(axes, items, strict=False):
         t = ra.t_s if ra.t_s is not None else np.arange(len(next(iter(ra.loglik_mean.values()))))
-        for k, m in ra.loglik_mean.items():
+        for k, m in sorted(ra.loglik_mean.items(), key=lambda kv: kv[0] != "ukf"):
             tt = t[: len(m)]
-            ax.plot(tt, m, color=COLORS.get(k), lw=1.3, label=f"{k.upper()} mean")
+            ax.plot(
+                tt, m, color=COLORS.get(k), ls=STYLES.get(k, "-"), lw=1.3, label=f"{k.upper()} mean"
+            )
             lo, hi = ra.loglik_q[k]
             ax.fill_between(tt, lo, hi, color=COLORS.get(k), alpha=0.15, lw=0)
         ax.set_title(f"{ra.road} ({ra.summary['runs']} runs)", fontsize=9)
@@ -310,8 +314,14 @@ def nees_time(roads: dict[str, RoadAnalysis], path: Path) -> Path:
         lo = stats.chi2.ppf(0.025, 2 * N) / N
         hi = stats.chi2.ppf(0.975, 2 * N) / N
         t = ra.t_s if ra.t_s is not None else np.arange(len(next(iter(ra.nees_mean.values()))))
-        for k, m in ra.nees_mean.items():
-            ax.semilogy(t[: len(m)], np.maximum(m, 1e-6), color=COLORS.get(k), label=k.upper())
+        for k, m in sorted(ra.nees_mean.items(), key=lambda kv: kv[0] != "ukf"):
+            ax.semilogy(
+                t[: len(m)],
+                np.maximum(m, 1e-6),
+                color=COLORS.get(k),
+                ls=STYLES.get(k, "-"),
+                label=k.upper(),
+            )
         ax.axhspan(lo, hi, color="0.5", alpha=0.2, label=f"95% band, {N} runs")
         ax.axhline(2.0, color="0.3", lw=0.8, ls="--")
         ax.set_title(f"{ra.road}", fontsize=9)

@@ -58,6 +58,12 @@ def findings(doc: dict[str, Any]) -> list[str]:
                 f"after the run dead reckoning is {_f(drift['raw'], '.2f')} m from the true position "
                 f"(median; true path {_f(s.get('distance_m'), '.2f')} m)"
             )
+        g = s.get("scale_to_truth") or {}
+        if g.get("raw") and g.get("kf"):
+            parts.append(
+                f"true wz ≈ {_f(g['raw'][2], '.2f')} × the eq. 16 wz and "
+                f"{_f(g['kf'][2], '.2f')} × the KF's (least squares)"
+            )
         nees = s.get("nees") or {}
         for k in ("kf", "ukf"):
             o = (nees.get(k) or {}).get("obs_2dof")
@@ -66,6 +72,12 @@ def findings(doc: dict[str, Any]) -> list[str]:
                     f"{k.upper()} NEES (vx, wz) inside its 95% band on {_pct(o['inside'])} of steps, "
                     f"above it (overconfident) on {_pct(o['above'])}"
                 )
+        if s.get("faulted_runs"):
+            parts.append(
+                f"{s['faulted_runs']} of {s['runs']} runs ended in a safety stop ("
+                + ", ".join(f"{k} x{v}" for k, v in s.get("faults", {}).items())
+                + ")"
+            )
         d = s.get("ukf_vs_kf")
         if d:
             parts.append(
