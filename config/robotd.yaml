@@ -47,6 +47,11 @@ commands:
   enabled: false              # commands that move motors are off by default on hardware
   twist: {enabled: false, timeout_s: 0.5}
 
+safety:                       # faults latch and zero every motor; docs/gpio.md
+  sign_mismatch_timeout_s: 0.5   # wrong-sign speed this long: reversed:<wheel> (a swapped encoder)
+  sign_mismatch_speed_ratio: 0.5 # ...only if |speed| >= ratio x |duty|/feedforward; a wheel sand
+                                 # drags back at -2 rad/s under full duty is not a fault (0: any)
+
 sim:                          # the simulated robot (robotd sim, campaigns); docs/simulator.md
   road: normal                # normal | ice | sand | blocked | grid (paper section 6)
   seed: 0                     # same seed, same run, bit for bit (virtual time)

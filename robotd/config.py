@@ -267,6 +267,10 @@ class SafetyConfig:
     max_illegal_per_s: float = field(default=20.0, metadata=_check(positive))
     #: Measured speed opposite to the commanded duty for this long latches a sign fault.
     sign_mismatch_timeout_s: float = field(default=0.5, metadata=_check(positive))
+    #: ... but only while |speed| >= this x |duty| / control.feedforward (what the duty
+    #: would give): a reversed encoder reads about that, with the wrong sign; a wheel the
+    #: ground drags backwards (sand) reads far less. 0 = any wrong-sign speed counts.
+    sign_mismatch_speed_ratio: float = field(default=0.5, metadata=_check(unit_interval))
 
 
 @dataclass(frozen=True)

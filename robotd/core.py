@@ -13,8 +13,12 @@ zeroes every motor and resets the integrators:
 
 ``stall:<wheel>``     |duty| > safety.stall_duty and no count change for safety.stall_timeout_s
 ``encoder:<wheel>``   more than safety.max_illegal_per_s illegal transitions in the last 1 s
-``reversed:<wheel>``  speed opposite to the duty (|duty| > stall_duty) for
-                      safety.sign_mismatch_timeout_s (the integrator is held meanwhile)
+``reversed:<wheel>``  speed opposite to the duty (|duty| > stall_duty) and at least
+                      safety.sign_mismatch_speed_ratio x |duty| / feedforward in size,
+                      for safety.sign_mismatch_timeout_s (a reversed encoder reads about
+                      the speed the duty gives, with the wrong sign; a wheel the ground
+                      drags backwards reads far less and is not a fault). The integrator
+                      is held while the sign is wrong, whatever the size.
 ``overrun``           the caller reports the period ``late_s`` > safety.max_overrun_s
 
 Commands (`start_trial`, `twist`, `stop`, `clear_faults`) may come from other threads;
@@ -332,6 +336,7 @@ class ControlCore:
                 self._stall_since[i] = None
             if driving and dc * d < 0:
                 freeze[i] = True
+            if driving and dc * d < 0 and self._reversed_size(d, reading.speeds_rad_s[i]):
                 since = self._mismatch_since[i]
                 if since is None:
                     since = self._mismatch_since[i] = now_s - dt_s
@@ -415,6 +420,19 @@ class ControlCore:
             faults=faults,
             events=tuple(events),
         )
+
+    def _reversed_size(self, duty: float, speed_rad_s: float) -> bool:
+        """Is a wrong-sign `speed_rad_s` as large as a reversed encoder's at `duty`?
+
+        A reversed encoder reads about |duty| / feedforward (the PI loop's positive
+        feedback drives it there); terrain that drags a wheel backwards against a forward
+        duty gives far less. Ratio 0 or feedforward 0: any wrong-sign speed counts.
+        """
+        ratio = self.cfg.safety.sign_mismatch_speed_ratio
+        ff = self.gains.feedforward
+        if ratio <= 0 or ff <= 0:
+            return True
+        return abs(float(speed_rad_s)) >= ratio * abs(duty) / ff - 1e-12
 
     def _reset_loops(self) -> None:
         for c in self.controllers:

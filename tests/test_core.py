@@ -17,7 +17,7 @@ import pytest
 from robotd import config
 from robotd.core import ControlCore, WheelSample, wheel_matrix
 from robotd.encoders import encoders_from_config
-from robotd.errors import InputError
+from robotd.errors import ConfigError, InputError
 from robotd.motors import MotorSet
 from robotd.sampling import WheelSampler
 
@@ -40,6 +40,8 @@ class Plant:
         self.pos = [0] * len(wheels)
         self.blocked = [False] * len(wheels)
         self.reversed_encoder = [False] * len(wheels)
+        #: a speed (rad/s) the ground imposes on a wheel whatever its duty, or None
+        self.dragged: list[float | None] = [None] * len(wheels)
 
     def pin_duty(self, i: int) -> float:
         fwd, bwd = self.mot_pins[i]
@@ -64,6 +66,8 @@ class Plant:
             for i in range(len(self.omega)):
                 if self.blocked[i]:
                     self.omega[i] = 0.0
+                elif self.dragged[i] is not None:
+                    self.omega[i] = float(self.dragged[i])  # type: ignore[arg-type]
                 else:
                     target = self.gain[i] * self.pin_duty(i)
                     self.omega[i] += (target - self.omega[i]) * (1 - math.exp(-h / self.tau_s))
@@ -198,10 +202,51 @@ def test_reversed_encoder_latches_sign_fault_without_windup(rig: Any) -> None:
     assert all(plant.pin_duty(i) == 0 for i in range(4))
 
 
+def test_wheel_dragged_backwards_at_full_duty_is_not_a_reversed_encoder(rig: Any) -> None:
+    cfg, core, plant, _motors = rig
+    sp = 12.3  # feedforward alone (0.081 x 12.3) is full duty
+    core.start_trial(5.0, sp, now_s=0.0)
+    run(core, plant, 0.0, 10)
+    plant.dragged[0] = -2.0  # sand drags FL backwards (paper Fig. 14: about -2 rad/s)
+    samples = run(core, plant, 1.0, 20)  # 2 s, four times the sign-mismatch timeout
+    assert 4 * cfg.safety.sign_mismatch_timeout_s <= 2.0
+    dragged = samples[2:]
+    assert all(s.duty[0] == 1.0 for s in dragged)  # full forward duty...
+    assert all(s.speeds[0] == pytest.approx(-2.0, abs=0.05) for s in dragged)  # ...and -2 rad/s
+    assert all(s.faults == () and s.mode == "trial" for s in samples)
+    plant.dragged[0] = None
+    samples = run(core, plant, 3.0, 10)
+    assert samples[-1].faults == () and samples[-1].speeds[0] > 0.9 * sp  # back at work
+
+
+def test_sign_mismatch_speed_ratio_zero_counts_any_wrong_sign_speed(mock_factory: Any) -> None:
+    cfg = config.load(None, ["hardware.pin_factory=mock", "safety.sign_mismatch_speed_ratio=0"])
+    encs = encoders_from_config(cfg, mock_factory)
+    motors = MotorSet.from_config(cfg, mock_factory)
+    try:
+        sampler = WheelSampler(encs, cfg.encoders.counts_per_rev, cfg.period_s)
+        core = ControlCore(cfg, sampler, motors, clock=lambda: 1.7e9)
+        plant = Plant(cfg, mock_factory)
+        core.start_trial(5.0, 12.3, now_s=0.0)
+        run(core, plant, 0.0, 10)
+        plant.dragged[0] = -2.0
+        samples = run(core, plant, 1.0, 20)
+        assert "reversed:FL" in samples[-1].faults
+    finally:
+        motors.close()
+        for e in encs:
+            e.close()
+
+
+def test_sign_mismatch_speed_ratio_is_checked() -> None:
+    with pytest.raises(ConfigError, match=r"safety\.sign_mismatch_speed_ratio"):
+        config.load(None, ["safety.sign_mismatch_speed_ratio=1.5"])
+
+
 def test_illegal_rate_fault(rig: Any) -> None:
     _cfg, core, plant, _motors = rig
     core.tick(0.0)
-    enc = core.sampler.sources[3]  # type: ignore[attr-defined]
+    enc = core.sampler.sources[3]
     pa, _pb = plant.enc_pins[3]
     # 21 lost edges in one second: each event repeats the level its channel already has
     for _ in range(21):

@@ -74,27 +74,61 @@ def test_ice_scatters_wheel_speeds_and_kicks_the_yaw_during_its_window() -> None
     assert max(peaks) > 0.5  # about 0.6 rad/s at the peak, as in the paper
 
 
-def test_sand_slows_the_robot_and_left_wheels_roll_back_in_the_first_half() -> None:
-    for s in SEEDS:
+def longest_run_s(mask: np.ndarray, period_s: float) -> float:
+    """Longest stretch of consecutive True values, in seconds."""
+    best = cur = 0
+    for v in mask:
+        cur = cur + 1 if v else 0
+        best = max(best, cur)
+    return best * period_s
+
+
+#: The paper's sand and blocked runs are single runs; these are measured on ten seeds
+#: (docs/simulator.md has the same figures over 20).
+WIDE = tuple(range(10))
+
+
+def test_sand_slows_the_robot_and_left_wheels_roll_back_near_minus_2_rad_s() -> None:
+    deepest, longest, clean = [], [], 0
+    for s in WIDE:
         r = run("sand", s)
         vx = r.truth[:, 0]
         assert vx[after(r, 1.0)].mean() < 0.7 * IDEAL_VX
-        assert vx.max() < 0.2  # Fig. 15: about 16 cm/s at most
-        first = r.t_s <= 5.0
-        assert r.speeds[first][:, LEFT].min() < 0.0  # a left wheel turned backwards
+        assert vx.max() < 0.18  # Fig. 15: about 16 cm/s at most
         assert np.abs(r.truth[:, 1]).max() < 0.01
+        first = r.t_s <= 5.0
+        deepest.append(r.speeds[first][:, LEFT].min())
+        longest.append(max(longest_run_s(r.speeds[:, i] < 0, CFG.period_s) for i in LEFT))
+        # the core does not mistake a wheel the sand drags back for a reversed encoder
+        clean += r.meta["core_faults"] == [] and r.t_s[r.setpoint[:, 0] > 0][-1] >= 9.9
+    reversed_ = [d for d in deepest if d < -1.5]
+    # measured: 9 of seeds 0-9 reverse a left wheel in the first half, at -1.9 to -2.4 rad/s
+    assert len(reversed_) >= 8, deepest
+    assert min(reversed_) > -2.6 and max(reversed_) < -1.7, deepest
+    assert np.median(reversed_) == pytest.approx(-2.2, abs=0.2)  # Fig. 14: about -2 rad/s
+    # lasting about 1-2 s (measured 0.7-1.7 s), not a blip of one period
+    assert np.median(longest) >= 1.0 and max(longest) <= 2.5, longest
+    assert clean == len(WIDE)  # every trial runs its 10 s without a fault
 
 
-def test_blocked_robot_is_held_turns_ccw_then_cw_and_its_wheels_bounce_back() -> None:
-    for s in SEEDS:
+def test_blocked_robot_stays_slow_turns_ccw_then_cw_and_two_wheels_bounce_back() -> None:
+    corner = [WHEELS.index("FL"), WHEELS.index("RR")]  # the corner on the brick, its diagonal
+    pushers = [WHEELS.index("FR"), WHEELS.index("RL")]
+    for s in WIDE:
         r = run("blocked", s)
-        held = (r.t_s > 0.5) & (r.t_s < 3.9)
-        assert r.truth[held, 0].max() < 0.15
-        assert r.speeds[held].mean() < 0.6 * SP  # the wheels slow down at once
-        assert r.truth[(r.t_s > 0.3) & (r.t_s < 3.0), 2].mean() > 0.05  # CCW about the brick
-        late = after(r, 4.0)
-        assert r.truth[late, 2].min() < -0.02  # then CW
-        assert r.speeds[late].max() > 0.9 * SP  # and the wheels come back
+        t = r.t_s
+        # Fig. 17: vx under 15 cm/s for the whole run (measured max 6-12 cm/s)
+        assert r.truth[:, 0].max() < 0.13, s
+        assert np.abs(r.truth[:, 1]).max() < 0.03  # lateral stays near zero
+        assert r.speeds[(t > 0.3) & (t < 3.9)].mean() < 0.5 * SP  # the wheels drop at once
+        assert r.truth[(t > 0.3) & (t < 3.9), 2].mean() > 0.07  # CCW about the brick
+        late = t > 6.5  # the corner rides up on the brick at a seeded 4-6 s
+        assert r.truth[late, 2].mean() < -0.07  # then CW (measured -0.10 to -0.16 rad/s)
+        # FL and RR bounce back near the set point (Fig. 16), the other two partly
+        assert np.all(np.abs(r.speeds[late][:, corner].mean(axis=0) / SP - 1) < 0.12), s
+        part = r.speeds[late][:, pushers].mean(axis=0) / SP
+        assert np.all((part > 0.2) & (part < 0.75)), (s, part)
+        assert r.meta["core_faults"] == []
 
 
 def test_grid_holes_catch_two_wheels_of_one_side_intermittently() -> None:
@@ -132,7 +166,20 @@ def test_unplugged_encoder_in_closed_loop_latches_a_stall_fault() -> None:
     assert "stall:FR" in r.meta["core_faults"]
     stopped = r.t_s > 1.7
     assert np.all(r.duty[stopped] == 0.0)
+    assert r.truth is not None
     assert abs(r.truth[-1, 0]) < 0.02  # the robot stopped
+
+
+def test_reversed_encoder_in_closed_loop_latches_a_reversed_fault_within_the_timeout() -> None:
+    r = run_virtual(
+        CFG, road="normal", seed=0, duration_s=3.0, faults=[Fault("reversed", "FR", 1.0)]
+    )
+    assert r.meta["core_faults"] == ["reversed:FR"]
+    first = r.t_s[r.speeds[:, 1] < 0][0]  # the first period that read FR backwards
+    fault_t = float(r.meta["events"][-1].split(":")[0])
+    assert r.meta["events"][-1].endswith("fault:reversed:FR")
+    assert fault_t - first <= CFG.safety.sign_mismatch_timeout_s + 2 * CFG.period_s + 1e-9
+    assert np.all(r.duty[r.t_s > fault_t + 1e-9] == 0.0)
 
 
 def test_shorted_encoder_in_closed_loop_latches_an_encoder_fault() -> None:
@@ -145,6 +192,8 @@ def test_shorted_encoder_in_closed_loop_latches_an_encoder_fault() -> None:
 def test_run_record_round_trips_through_npz(tmp_path) -> None:  # type: ignore[no-untyped-def]
     r = run_virtual(CFG, road="grid", seed=2, duration_s=1.0)
     back = load_npz(save_npz(r, tmp_path / "run.npz"))
+    assert back.truth is not None and r.truth is not None
+    assert back.pose is not None and r.pose is not None
     assert np.array_equal(back.truth, r.truth) and np.array_equal(back.pose, r.pose)
     assert back.meta["road"] == "grid" and back.meta["seed"] == 2 and back.meta["source"] == "sim"
     assert back.config["sim"]["substeps"] == CFG.sim.substeps

@@ -163,6 +163,16 @@ class RobotPhysics:
             front = p.body_length_m / 2.0 + rd.brick.gap_m
             self._brick_world = np.array([front, road.brick_y_m])
         self._brick_slipped = False
+        # while the front-left corner rides on the brick: load factor per wheel (the corner
+        # wheel and its diagonal light, the other diagonal carries the rest)
+        self._ride_load = [1.0] * n
+        if rd.brick is not None:
+            lf = rd.brick.ride_load
+            corner = [x > 0 and y > 0 for x, y in zip(self._xw, self._yw, strict=True)]
+            diag = [x < 0 and y < 0 for x, y in zip(self._xw, self._yw, strict=True)]
+            self._ride_load = [
+                lf if c or d else 2.0 - lf for c, d in zip(corner, diag, strict=True)
+            ]
 
     @property
     def truth(self) -> Truth:
@@ -216,20 +226,22 @@ class RobotPhysics:
     # -- pieces ---------------------------------------------------------------------------
 
     def _brick(self) -> tuple[float, float, float]:
-        """(Fx, Fy, Mz) of the brick on the body (body frame), zero out of contact."""
+        """(Fx, Fy, Mz) of the world-fixed brick on the body (body frame), zero out of contact.
+
+        After the slip the brick is wedged under the front-left corner; `step` applies
+        its shove resistance (part implicit, as a drag) and this returns zeros.
+        """
         P = self._brick_world
         if P is None:
             return (0.0, 0.0, 0.0)
         br = self.road.road.brick
         assert br is not None
+        if not self._brick_slipped and self.t_s >= self.road.brick_slip_s:
+            self._brick_slipped = True  # the bumper slips off: the corner rides up
+        if self._brick_slipped:
+            return (0.0, 0.0, 0.0)
         x, y, th = self._pose
         c, s = math.cos(th), math.sin(th)
-        if not self._brick_slipped and self.t_s >= self.road.brick_slip_s:
-            # the bumper slips off the brick's edge: the brick now bears on the left flank
-            self._brick_slipped = True
-            bx = self.params.body_length_m / 2.0 - br.slip_depth_m
-            by = self.params.body_width_m / 2.0 - br.overlap_m
-            P = self._brick_world = np.array([x + c * bx - s * by, y + s * bx + c * by])
         dxw, dyw = P[0] - x, P[1] - y
         px, py = c * dxw + s * dyw, -s * dxw + c * dyw  # brick in the body frame
         hl = self.params.body_length_m / 2.0
@@ -247,8 +259,7 @@ class RobotPhysics:
         fn = max(0.0, br.stiffness_n_m * pen + br.damping_n_s_m * vn)
         tx, ty = -ny, nx
         vt = ux * tx + uy * ty
-        mu_b = br.flank_friction if self._brick_slipped else br.friction
-        ft = -mu_b * fn * math.tanh(vt / 0.005)
+        ft = -br.friction * fn * math.tanh(vt / 0.005)
         fx = -fn * nx + ft * tx
         fy = -fn * ny + ft * ty
         return (fx, fy, px * fy - py * fx)
@@ -266,6 +277,9 @@ class RobotPhysics:
         n = self.n
         road = self.road.road
         mu, troad, yaw_nm = self.road.at_lists(self.t_s)
+        sink = self.road.sink_list(self.t_s) if road.sinks.rate_hz > 0 else None
+        grip = road.sink_grip * p.stall_torque_nm
+        geps = road.sink_eps_rad_s
         xw, yw = self._xw, self._yw
         if road.grid is not None:
             x, y, th = self.pose
@@ -289,6 +303,22 @@ class RobotPhysics:
         vx, vy, wz = self._v
         w = self._w
         ext = self._brick() if self._brick_world is not None else (0.0, 0.0, 0.0)
+        riding = self._brick_slipped
+        shove_along = 0.0
+        if riding:
+            # the wedged brick shoved along at (bx, by): Coulomb resistance F, its slanted
+            # face turning the reaction to the right by the face angle. The part along the
+            # motion is a drag (implicit, below); the side push and the moment are explicit.
+            br = road.brick
+            assert br is not None
+            f_shove = self.road.brick_shove_n
+            phi = math.radians(br.shove_angle_deg)
+            bx = p.body_length_m / 2.0 - br.slip_depth_m
+            by = p.body_width_m / 2.0 - br.overlap_m
+            fwd = math.tanh(vx / br.shove_eps_m_s)
+            shove_along = f_shove * math.cos(phi)
+            side = -f_shove * math.sin(phi) * fwd
+            ext = (0.0, side, f_shove * fwd * (by * math.cos(phi) - bx * math.sin(phi)))
         self.brick_force = np.array(ext)
         # body sums
         sFx = sFy = sMx = 0.0
@@ -299,6 +329,8 @@ class RobotPhysics:
         G: list[float] = [0.0] * n
         for i in range(n):
             N = 0.0 if lifted[i] else n_each
+            if riding:
+                N *= self._ride_load[i]
             climb = 0.0
             if hole is not None and hole[i]:
                 # over a hole: less load, and the wheel must climb the far edge with its
@@ -332,20 +364,29 @@ class RobotPhysics:
             d = -1.0 if d < -1.0 else 1.0 if d > 1.0 else d
             tm = kt * gain[i] * d - kw * wi
             # the road's bumps and sinks act only on a wheel that touches it
-            F[i] = (tm - r * fx - tc * tr + (0.0 if lifted[i] else troad[i])) / J
-            A[i] = 1.0 - h_s * (-kw - r * r * gi - tc * (1.0 - tr * tr) / reps) / J
+            tg = dtg = 0.0
+            if sink is not None and not lifted[i] and sink[i] == sink[i]:  # not NaN
+                ts_ = math.tanh((wi - sink[i]) / geps)
+                tg = -grip * ts_
+                dtg = -grip * (1.0 - ts_ * ts_) / geps
+            F[i] = (tm - r * fx - tc * tr + (0.0 if lifted[i] else troad[i]) + tg) / J
+            A[i] = 1.0 - h_s * (-kw - r * r * gi - tc * (1.0 - tr * tr) / reps + dtg) / J
             G[i] = gi
         # body drag (bulldozing), opposing the planar velocity
-        drag_c = road.body_drag * self.weight_n
+        drag_c = road.body_drag * self.weight_n + shove_along
         fdx = fdy = kdrag = 0.0
         if drag_c > 0:
             speed = math.hypot(vx, vy)
-            tdrag = math.tanh(speed / p.drag_eps_m_s)
-            kdrag = drag_c * (1.0 - tdrag * tdrag) / p.drag_eps_m_s
+            deps = road.brick.shove_eps_m_s if riding else p.drag_eps_m_s  # type: ignore[union-attr]
+            tdrag = math.tanh(speed / deps)
+            kdrag = drag_c * (1.0 - tdrag * tdrag) / deps
             if speed > 1e-12:
                 fdx = drag_c * tdrag * vx / speed
                 fdy = drag_c * tdrag * vy / speed
                 kdrag = max(kdrag, drag_c * tdrag / speed)
+                if riding:  # report the shove's part of the drag with the brick's force
+                    k_sh = shove_along * tdrag / speed
+                    self.brick_force = np.array([-k_sh * vx, ext[1] - k_sh * vy, ext[2]])
         f0 = (sFx - fdx + ext[0]) / m + vy * wz
         f1 = (sFy - fdy + ext[1]) / m - vx * wz
         f2 = (sMx + ext[2] + yaw_nm) / Iz

@@ -36,8 +36,8 @@ class Episodes:
 
     Each episode picks a wheel with ``wheel_weights`` (by wheel name, default 1), lasts a
     uniform time in ``duration_s`` and has a uniform ``strength`` (its meaning depends on
-    the kind: a friction factor for slip bursts, a fraction of the motor's stall torque
-    pushing the wheel backwards for sinks).
+    the kind: a friction factor for slip bursts, the backwards speed in rad/s the sand
+    drags the wheel to for sinks, see `Road.sink_grip`).
     """
 
     rate_hz: float = 0.0
@@ -59,10 +59,18 @@ class YawKicks:
 
 @dataclass(frozen=True)
 class Brick:
-    """A world-fixed brick just ahead of the bumper; ``y_m`` is its lateral offset range.
+    """A brick just ahead of the bumper near its left corner; ``y_m`` is its lateral offset.
 
-    The brick is a point obstacle against the robot's rectangular outline: a stiff
-    spring-damper normal to the nearest edge plus Coulomb friction along it.
+    First the brick is a world-fixed point obstacle against the robot's rectangular
+    outline: a stiff spring-damper normal to the nearest edge plus Coulomb friction along
+    it; the robot is held and pivots counter-clockwise about it. At a seeded ``slip_s``
+    the bumper slips off the brick's edge and the front-left corner rides up on it: the
+    brick is wedged there (``slip_depth_m`` behind the bumper, ``overlap_m`` inside the
+    left flank) and shoved along the floor, a resistance of ``shove_n`` (seeded) whose
+    slanted face (``shove_angle_deg`` from straight back) also pushes the front to the
+    right, so the robot turns clockwise; with the corner up, the front-left wheel and its
+    diagonal (rear-right) carry ``ride_load`` of their load (a rigid chassis rocks on the
+    other diagonal), spin up, and the other two push.
     """
 
     gap_m: float = 0.002
@@ -70,13 +78,17 @@ class Brick:
     stiffness_n_m: float = 3000.0
     damping_n_s_m: float = 30.0
     friction: float = 0.1
-    #: When the bumper slips off the brick's edge (uniform, s): the brick then bears on
-    #: the robot's left flank ``slip_depth_m`` behind the bumper, ``overlap_m`` deep.
+    #: When the bumper slips off the brick's edge (uniform, s).
     slip_s: tuple[float, float] = (4.0, 6.0)
     slip_depth_m: float = 0.012
     overlap_m: float = 0.006
-    #: Friction of the brick's edge against the flank (it digs in and brakes).
-    flank_friction: float = 0.8
+    #: Resistance of the wedged brick shoved along the floor (uniform, N), its face angle.
+    shove_n: tuple[float, float] = (9.0, 11.0)
+    shove_angle_deg: float = 50.0
+    #: Load fraction of the front-left wheel and its diagonal while the corner rides up.
+    ride_load: float = 0.15
+    #: Smoothing speed of the shove's Coulomb resistance (m/s).
+    shove_eps_m_s: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -120,7 +132,16 @@ class Road:
     bump_nm: float = 0.002
     bump_tau_s: float = 0.05
     bursts: Episodes = field(default_factory=Episodes)
+    #: Sinks: the wheel digs in and the sand it loosens carries it backwards. While one
+    #: lasts, the ground drives the wheel towards ``-strength`` rad/s with a torque
+    #: ``-sink_grip * T_stall * tanh((w - w_target) / sink_eps_rad_s)``, more than the
+    #: motor gives at full duty, so the wheel turns backwards under a forward duty; over
+    #: the last ``sink_release`` of the episode the target returns to 0 (the wheel comes
+    #: to a stop) before the grip lets go and the PI loop takes the wheel forward again.
     sinks: Episodes = field(default_factory=Episodes)
+    sink_grip: float = 3.0
+    sink_eps_rad_s: float = 0.4
+    sink_release: float = 0.3
     kicks: YawKicks = field(default_factory=YawKicks)
     brick: Brick | None = None
     grid: GridHoles | None = None
@@ -173,10 +194,10 @@ ROADS: dict[str, Road] = {
         bump_nm=0.006,
         bump_tau_s=0.1,
         sinks=Episodes(
-            rate_hz=1.0,
-            window_s=(0.3, 5.0),
-            duration_s=(0.25, 0.55),
-            strength=(1.0, 1.25),
+            rate_hz=0.7,
+            window_s=(0.3, 4.5),
+            duration_s=(0.6, 1.8),
+            strength=(2.0, 2.6),
             wheel_weights={"FL": 4.0, "FR": 0.5, "RR": 0.5, "RL": 4.0},
         ),
     ),
@@ -228,17 +249,21 @@ def road_seed(road: str, seed: int) -> np.random.SeedSequence:
 
 @dataclass(frozen=True)
 class RoadSample:
-    """The ground at one instant: friction per wheel, extra wheel torque (N m), yaw moment."""
+    """The ground at one instant: friction per wheel, extra wheel torque (N m), yaw moment.
+
+    ``sink_rad_s``: per wheel, the speed a sink drags the wheel to (rad/s), NaN if none.
+    """
 
     mu: np.ndarray
     torque_nm: np.ndarray
     yaw_nm: float
+    sink_rad_s: np.ndarray | None = None
 
 
 class RoadProcess:
     """Seeded time series of one road for wheels ``wheels`` (generated lazily, in order).
 
-    ``stall_torque_nm`` scales the sink episodes (their strength is a fraction of it).
+    ``stall_torque_nm`` scales the sinks' grip (``Road.sink_grip`` is a fraction of it).
     """
 
     def __init__(
@@ -263,17 +288,21 @@ class RoadProcess:
         self._mu_factor = np.ones((0, n))
         self._torque_add = np.zeros((0, n))
         self._yaw_add = np.zeros(0)
+        self._sink = np.full((0, n), np.nan)
         self._mu_state = np.full(n, road.mu)
         self._bump_state = np.zeros(n)
         self._chunks = 0
         self._cache_k = -1
         self._cache: tuple[list[float], list[float], float] = ([], [], 0.0)
+        self._sink_cache_k = -1
+        self._sink_cache: list[float] | None = None
         # per-run constants drawn first, so they do not depend on later draws
         if road.brick is not None:
             self.brick_y_m = float(self.rng.uniform(*road.brick.y_m))
             self.brick_slip_s = float(self.rng.uniform(*road.brick.slip_s))
+            self.brick_shove_n = float(self.rng.uniform(*road.brick.shove_n))
         else:
-            self.brick_y_m = self.brick_slip_s = 0.0
+            self.brick_y_m = self.brick_slip_s = self.brick_shove_n = 0.0
         if road.grid is not None:
             g = road.grid
             self.grid_side = 1.0 if self.rng.random() < 0.5 else -1.0
@@ -293,6 +322,7 @@ class RoadProcess:
             self._mu_factor = np.vstack([self._mu_factor, np.ones((extra, self.n))])
             self._torque_add = np.vstack([self._torque_add, np.zeros((extra, self.n))])
             self._yaw_add = np.concatenate([self._yaw_add, np.zeros(extra)])
+            self._sink = np.vstack([self._sink, np.full((extra, self.n), np.nan)])
 
     def _ou(self, state: np.ndarray, mean: float, std: float, tau_s: float) -> np.ndarray:
         """One chunk of an Ornstein-Uhlenbeck process per wheel; updates `state` in place."""
@@ -342,7 +372,12 @@ class RoadProcess:
             self._mu_factor[a:b, wheel] = np.minimum(self._mu_factor[a:b, wheel], strength)
         for wheel, a, b, strength in self._episodes(r.sinks, t0, t1):
             self._ensure_overlay(b)
-            self._torque_add[a:b, wheel] -= strength * self.stall_torque_nm
+            if not np.isnan(self._sink[a, wheel]):
+                continue  # already sunk: the wheel is in the sand's grip
+            # -strength rad/s, back to 0 over the last `sink_release` of the episode
+            left = (b - np.arange(a, b)) / max(r.sink_release * (b - a), 1.0)
+            target = -strength * np.minimum(1.0, left)
+            self._sink[a:b, wheel] = target
         kk = r.kicks
         if kk.rate_hz > 0:
             lo, hi = max(t0, kk.window_s[0]), min(t1, kk.window_s[1])
@@ -374,7 +409,12 @@ class RoadProcess:
         """The ground at `t_s` seconds (piecewise constant over 10 ms knots)."""
         k = self.knot(t_s)
         mu = np.maximum(self._mu[k] * self._mu_factor[k], self.road.mu_min)
-        return RoadSample(mu, self._torque[k] + self._torque_add[k], float(self._yaw_add[k]))
+        return RoadSample(
+            mu,
+            self._torque[k] + self._torque_add[k],
+            float(self._yaw_add[k]),
+            self._sink[k].copy(),
+        )
 
     def at_lists(self, t_s: float) -> tuple[list[float], list[float], float]:
         """`at` as plain lists (mu, torque_nm, yaw_nm), cached per knot (the physics' fast path)."""
@@ -384,6 +424,15 @@ class RoadProcess:
             self._cache = (s.mu.tolist(), s.torque_nm.tolist(), s.yaw_nm)
             self._cache_k = k
         return self._cache
+
+    def sink_list(self, t_s: float) -> list[float] | None:
+        """Per wheel the speed a sink drags it to at `t_s` (rad/s, NaN = none); None if no sink."""
+        k = self.knot(t_s)
+        if k != self._sink_cache_k:
+            row = self._sink[k]
+            self._sink_cache = None if np.isnan(row).all() else row.tolist()
+            self._sink_cache_k = k
+        return self._sink_cache
 
     def in_hole(self, contact_x_m: np.ndarray, wheel_y_m: np.ndarray) -> np.ndarray:
         """Which wheels are over a grid hole, from their world x and body-frame y."""
