@@ -46,17 +46,18 @@ per thread from /proc/<pid>/task.
 Period error: with ordinary scheduling it is the OS wake-up latency. On this 2-core
 machine, with the hog on one core and other work on the other, a woken thread waits
 behind CPU-bound processes for a time slice: a bare Python thread sleeping on
-`Event.wait` showed p99 6 ms and max 21 ms (10 ms period), and the daemon p99 10-40 ms,
-in 15 s runs while developing. Giving the control thread SCHED_FIFO alone was not
-enough (p99 2.7-28 ms): the woken control thread still needed the GIL, held by one of
-the daemon's ordinary threads (the main thread's 50 ms supervision loop, the estimator,
-the publisher) that other processes had preempted, a priority inversion through the
-GIL. With every Python thread of the daemon under SCHED_FIFO (control at
-`control.realtime_priority` = 10, the others at 9; Zenoh's threads stay ordinary) the
-p99 fell to about 0.04 ms under the same load. The remaining error is the kernel's
-timer and wake-up path. On the Pi the systemd unit must allow it (LimitRTPRIO,
-RestrictRealtime=no; docs/deploy.md); when refused, the daemon logs one line and runs
-like the `realtime_priority=0` row.
+`Event.wait` showed p99 6 ms and max 21 ms (10 ms period), and the daemon p99 7-41 ms,
+in 15 s runs while developing. That time is spent waiting, off the CPU, where a sampling
+profiler sees nothing; controlled runs found the cause instead. Giving the control
+thread SCHED_FIFO alone was not enough (p99 2.7-28 ms): the woken control thread still
+needed the GIL, held by one of the daemon's ordinary threads (the main thread's 50 ms
+supervision loop, the estimator, the publisher) that other processes had preempted, a
+priority inversion through the GIL. With every Python thread of the daemon under
+SCHED_FIFO (control at `control.realtime_priority` = 10, the others at 9; Zenoh's
+threads stay ordinary) the p99 fell to 0.04-0.11 ms under the same load. The remaining
+error is the kernel's timer and wake-up path. On the Pi the systemd unit must allow it
+(LimitRTPRIO, RestrictRealtime=no; docs/deploy.md); when refused, the daemon logs one
+line and runs like the `realtime_priority=0` row.
 
 CPU: the control thread carries the simulator (physics sub-steps and the quadrature
 edges, about 8,000 per second at 6.54 rad/s, through gpiozero mock pins into the
@@ -212,13 +213,20 @@ def measure(
     return out
 
 
+THREAD_NAMES = ("robotd-control", "robotd-estimator", "robotd-publisher", "robotd-sim")
+
+
 def _group_threads(threads: dict[str, float]) -> dict[str, float]:
-    """Per-thread % grouped: robotd-control, robotd-estimat(or), robotd-publish(er), main, zenoh."""
+    """Per-thread % grouped: the daemon's named threads, the main thread, everything else.
+
+    ``comm`` keeps 15 bytes of a thread's name: map it back to the full name.
+    """
     out: dict[str, float] = {}
     for k, v in threads.items():
-        if k.startswith("robotd-"):
-            g = k
-        elif k in ("python", "python3") or k.startswith("python"):
+        full = next((n for n in THREAD_NAMES if n.startswith(k) and len(k) >= 10), None)
+        if full is not None:
+            g = full
+        elif k.startswith("python"):
             g = "main thread"
         else:
             g = "Zenoh runtime and other threads"
