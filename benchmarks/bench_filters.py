@@ -7,6 +7,7 @@ predict+update; one KF step <= 0.5x filterpy's KF step; the batch path filters
 
 from __future__ import annotations
 
+import inspect
 import statistics
 import time
 from collections.abc import Callable
@@ -19,6 +20,19 @@ from robotd.estimator import Estimator, batch_replay
 from robotd.filters import KalmanFilter, UnscentedKalmanFilter, batch_kf
 
 REPEATS = 7
+
+NOTES = """
+KF step: the paper's model (3 states, 4 wheels, diagonal R) takes KalmanFilter's scalar
+fast path: four sequential scalar updates on Python floats (about 4 us of float
+arithmetic, the Joseph form expanded per scalar), plus about 2.5 us of numpy glue: P + Q
+in predict, P.tolist() in, two np.fromiter() out, the Estimate. filterpy's step is about
+20 numpy calls on 3x3/4x4 arrays (0.3-1 us each, inv and dot dominate). The matrix path
+(fast_path = False) costs about 0.75-0.8x filterpy. UKF step: about 30 numpy calls on
+tiny arrays (two Cholesky factors, one inverse via the raw LAPACK gufuncs, products with
+constant centring matrices); call overhead, not arithmetic, dominates. Ratios are
+medians of interleaved repeats in one process; on a loaded machine both sides slow down
+but not equally, so they drift by a few hundredths.
+"""
 
 
 def _per_call_us(fn: Callable[[], Any], number: int) -> float:
@@ -138,6 +152,7 @@ def main() -> int:
         text = f"{v:14.3f}" if v < 100 else f"{v:14,.0f}"
         ok = "" if r["ok"] is None else ("yes" if r["ok"] else "NO")
         print(f"{r['name']:46s} {text} {r['unit']:12s} {r['goal']:9s} {ok}")
+    print(inspect.cleandoc(NOTES))
     return 0
 
 

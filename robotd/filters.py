@@ -16,7 +16,8 @@ Speed: the matrices here are 3x3 and 4x4, where numpy's per-call Python overhead
 arithmetic, is the cost. The hot paths therefore call the LAPACK gufuncs behind
 ``numpy.linalg`` directly (falling back to the public functions) and keep the number of
 numpy calls small; ``vectorized=True`` lets the UKF pass all sigma points to ``fx``/``hx``
-in one call.
+in one call. The KF goes further for 3 states: sequential scalar updates on Python floats
+(`KalmanFilter._scalar_update`), with the matrix Joseph form as the general path.
 """
 
 from __future__ import annotations
@@ -50,12 +51,14 @@ warnings.filterwarnings("ignore", r"invalid value encountered in (cholesky_lo|in
 
 LOG_2PI = math.log(2.0 * math.pi)
 _log = math.log
+_fromiter = np.fromiter
 
 FloatArray = np.ndarray
 Fx = Callable[[np.ndarray, float], np.ndarray]
 Hx = Callable[[np.ndarray], np.ndarray]
 
 __all__ = [
+    "SCALAR_MAX_DIM_Z",
     "BatchEstimates",
     "Estimate",
     "FilterError",
@@ -221,12 +224,25 @@ class _Filter:
 # --------------------------------------------------------------------------------------
 
 
+#: Largest measurement size for which `KalmanFilter` uses scalar updates (dim_x must be 3).
+SCALAR_MAX_DIM_Z = 8
+
+
 class KalmanFilter(_Filter):
     """Linear Kalman filter: x' = F x + w, w ~ N(0, Q); z = H x + v, v ~ N(0, R).
 
     ``predict(dt, Q)`` uses the given Q (default ``self.Q``) as the noise of this step;
     F is fixed, so ``dt`` only says whether to predict at all (dt <= 0: no prediction).
+
+    Two update paths, equal to rounding (~1e-13): for a 3-state model with at most
+    `SCALAR_MAX_DIM_Z` measurements (the paper's) and a positive-definite R, ``update``
+    processes the measurements one scalar at a time on Python floats (`_scalar_update`);
+    otherwise, or with ``fast_path = False``, it uses the matrix Joseph form. ``y`` and
+    ``S`` are computed on first read after a scalar update. H and R may be reassigned
+    (not edited in place) between steps; the derived constants follow.
     """
+
+    _pending: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # z, prior x, P
 
     def __init__(self, x0: Any, P0: Any, F: Any, H: Any, Q: Any, R: Any) -> None:
         Hm = np.array(H, dtype=float)
@@ -236,14 +252,78 @@ class KalmanFilter(_Filter):
         n = self.dim_x
         self.F = _as_matrix(F, (n, n), "F")
         self.H = _as_matrix(Hm, (self.dim_z, n), "H")
-        self._Ht = np.ascontiguousarray(self.H.T)
         self._F_is_I = bool(np.array_equal(self.F, np.eye(n)))
-        m = self.dim_z
+        #: Use the scalar-update fast path when it applies (see the class docstring).
+        self.fast_path = True
+        self._prepare()
+
+    # y and S: public; after a scalar update they are computed from the prior on first read.
+    @property
+    def y(self) -> np.ndarray:
+        """Innovation z - H x of the last update (dim_z,)."""
+        if self._pending is not None:
+            self._materialise()
+        return self._y
+
+    @y.setter
+    def y(self, value: np.ndarray) -> None:
+        self._pending = None
+        self._y = value
+
+    @property
+    def S(self) -> np.ndarray:
+        """Innovation covariance H P H^T + R of the last update (dim_z, dim_z)."""
+        if self._pending is not None:
+            self._materialise()
+        return self._S
+
+    @S.setter
+    def S(self, value: np.ndarray) -> None:
+        self._pending = None
+        self._S = value
+
+    def _materialise(self) -> None:
+        assert self._pending is not None
+        z, x, P = self._pending
+        self._pending = None
+        self._y = z - self.H.dot(x)
+        self._S = self.H.dot(P).dot(self.H.T) + self.R
+
+    def _prepare(self) -> None:
+        """Constants derived from H and R: Joseph-form blocks and the scalar-update rows."""
+        H, R = self.H, self.R
+        n, m = self.dim_x, self.dim_z
+        self._seen = (H, R)
+        self._Ht = np.ascontiguousarray(H.T)
         # Joseph form as one product: [I - KH, K] diag(P, R) [I - KH, K]^T
         self._E = np.hstack([np.eye(n), np.zeros((n, m))])  # [I, 0]
-        self._G = np.hstack([self.H, -np.eye(m)])  # [H, -I]: [I - KH, K] = E - K G
+        self._G = np.hstack([H, -np.eye(m)])  # [H, -I]: [I - KH, K] = E - K G
         self._blk = np.zeros((n + m, n + m))
-        self._blk[n:, n:] = self.R
+        self._blk[n:, n:] = R
+        # Scalar updates need independent measurement noises. A diagonal R has them; any
+        # other positive-definite R = L L^T is whitened: z' = L^-1 z, H' = L^-1 H, R' = I.
+        # Then log N(z; Hx, S) = log N(z'; H'x, S') - log det L (change of variables).
+        self._rows: list[tuple[float, float, float, float]] | None = None
+        self._white: list[list[float]] | None = None  # rows of L^-1, or None (diagonal R)
+        self._scalar_const = m * LOG_2PI
+        if n != 3 or m > SCALAR_MAX_DIM_Z:
+            return
+        if np.count_nonzero(R - np.diag(np.diagonal(R))) == 0:
+            r = np.diagonal(R)
+            if not bool(np.all(r > 0)):
+                return
+            Hw = H
+        else:
+            L = np.linalg.cholesky(R) if bool(np.all(np.linalg.eigvalsh(R) > 0)) else None
+            if L is None:
+                return
+            Li = np.linalg.inv(L)
+            Hw, r = Li @ H, np.ones(m)
+            self._white = np.tril(Li).tolist()
+            self._scalar_const += 2.0 * float(np.log(np.diagonal(L)).sum())
+        self._rows = [
+            (h0, h1, h2, ri) for (h0, h1, h2), ri in zip(Hw.tolist(), r.tolist(), strict=True)
+        ]
 
     def predict(self, dt: float = 1.0, Q: np.ndarray | None = None) -> None:
         """x = F x, P = F P F^T + Q; nothing when dt is not > 0."""
@@ -259,9 +339,74 @@ class KalmanFilter(_Filter):
 
     def update(self, z: Any) -> Estimate:
         """Correct with measurement z (dim_z,); returns the posterior `Estimate`."""
-        z = self._check_z(z)
-        if z is None:
+        zz = np.asarray(z, dtype=float)
+        if zz.shape != (self.dim_z,):
+            raise ValueError(f"measurement must have shape ({self.dim_z},), got {zz.shape}")
+        zl = zz.tolist()
+        if not math.isfinite(sum(zl)):
             return self._rejected(math.nan, math.nan, False)
+        if self._seen[0] is not self.H or self._seen[1] is not self.R:
+            self._prepare()
+        rows = self._rows
+        if rows is not None and self.fast_path:
+            e = self._scalar_update(rows, zz, zl)
+            if e is not None:
+                return e
+        return self._matrix_update(zz)
+
+    def _scalar_update(
+        self, rows: list[tuple[float, float, float, float]], z: np.ndarray, zl: list[float]
+    ) -> Estimate | None:
+        """Sequential scalar updates of a 3-state prior; None when the matrix path must run.
+
+        For each (whitened) row h with noise r: a = P h, s = h.a + r, k = a / s,
+        x += k (z_i - h.x) and the Joseph form (I - k h^T) P (I - k h^T)^T + r k k^T,
+        which for one scalar expands exactly to P - k a^T + d k^T with d = s k - a (the
+        rounding residual of the gain; the term keeps the Joseph form's first-order
+        insensitivity to it). Only the upper triangle is kept, so P stays symmetric.
+        By the chain rule the joint NIS is sum y_i^2 / s_i and det S' = prod s_i.
+        """
+        x, P = self.x, self.P
+        x0, x1, x2 = x.tolist()
+        (p00, p01, p02), (_, p11, p12), (_, _, p22) = P.tolist()
+        if self._white is not None:
+            zl = [sum([w * v for w, v in zip(row, zl, strict=True)]) for row in self._white]
+        nis, det = 0.0, 1.0
+        for (h0, h1, h2, r), zi in zip(rows, zl, strict=True):
+            a0 = p00 * h0 + p01 * h1 + p02 * h2
+            a1 = p01 * h0 + p11 * h1 + p12 * h2
+            a2 = p02 * h0 + p12 * h1 + p22 * h2
+            s = h0 * a0 + h1 * a1 + h2 * a2 + r
+            if not s > 0:  # P not positive semi-definite or not finite
+                return None
+            yi = zi - (h0 * x0 + h1 * x1 + h2 * x2)
+            k0, k1, k2 = a0 / s, a1 / s, a2 / s
+            x0 += k0 * yi
+            x1 += k1 * yi
+            x2 += k2 * yi
+            nis += yi * yi / s
+            det *= s
+            d0, d1, d2 = s * k0 - a0, s * k1 - a1, s * k2 - a2
+            p00 = p00 - k0 * a0 + d0 * k0
+            p01 = p01 - k0 * a1 + d0 * k1
+            p02 = p02 - k0 * a2 + d0 * k2
+            p11 = p11 - k1 * a1 + d1 * k1
+            p12 = p12 - k1 * a2 + d1 * k2
+            p22 = p22 - k2 * a2 + d2 * k2
+        if not (p00 > 0 and p11 > 0 and p22 > 0):  # lost definiteness: the reference decides
+            return None
+        if not 1e-300 < det < 1e300:  # log det S from one product, unless it would under/overflow
+            return None
+        self._pending = (z, x, P)
+        loglik = -0.5 * (nis + _log(det) + self._scalar_const)
+        if self.nis_gate is not None and nis > self.nis_gate:
+            return self._rejected(nis, loglik, True)
+        self.x = _fromiter((x0, x1, x2), float, 3)
+        self.P = _fromiter((p00, p01, p02, p01, p11, p12, p02, p12, p22), float, 9).reshape(3, 3)
+        return Estimate._fast(self.x, self.P, nis, loglik)
+
+    def _matrix_update(self, z: np.ndarray) -> Estimate:
+        """The general update: Joseph form in matrices (the reference for the scalar path)."""
         H, P, x = self.H, self.P, self.x
         y = z - H.dot(x)  # innovation
         PHt = P.dot(self._Ht)

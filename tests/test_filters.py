@@ -13,6 +13,8 @@ from scipy.stats import chi2, multivariate_normal
 
 from robotd.config import GeometryConfig
 from robotd.filters import (
+    SCALAR_MAX_DIM_Z,
+    Estimate,
     FilterError,
     KalmanFilter,
     MerweScaledSigmaPoints,
@@ -224,9 +226,7 @@ def test_guards_nonfinite_dt_and_gating(make) -> None:  # type: ignore[no-untype
 def test_long_run_tiny_r_zero_q_stays_spd(make) -> None:  # type: ignore[no-untyped-def]
     """Many steps with R ~ 1e-9 and Q = 0: P stays symmetric positive definite."""
     flt = make()
-    flt.R = 1e-9 * np.eye(4)
-    if isinstance(flt, KalmanFilter):
-        flt._blk[3:, 3:] = flt.R
+    flt.R = 1e-9 * np.eye(4)  # reassigned: the KF re-derives its constants
     Z = np.zeros(3)
     z = np.full(4, 6.54)
     for _ in range(20_000):
@@ -300,3 +300,158 @@ def test_batch_ukf_equals_sequential_with_gating() -> None:
             np.testing.assert_allclose(b.mean[j, k], e.mean, rtol=0, atol=1e-9)
             np.testing.assert_allclose(b.cov[j, k], e.cov, rtol=0, atol=1e-9)
             assert b.gated[j, k] == e.gated
+
+
+# --------------------------------------------------------------------------------------
+# KalmanFilter: the scalar-update fast path against the matrix Joseph form and filterpy
+# --------------------------------------------------------------------------------------
+
+
+def _random_model(rng: np.random.Generator, m: int, diagonal_r: bool) -> dict[str, np.ndarray]:
+    A = rng.normal(size=(3, 3))
+    B = rng.normal(size=(m, m))
+    return {
+        "F": 0.9 * np.eye(3) + 0.05 * rng.normal(size=(3, 3)),  # stable: x stays O(1)
+        "H": rng.normal(size=(m, 3)),
+        "Q": A @ A.T * 0.1 + 0.01 * np.eye(3),
+        "R": np.diag(rng.uniform(0.05, 2.0, m)) if diagonal_r else B @ B.T + 0.1 * np.eye(m),
+        "P0": np.diag(rng.uniform(0.5, 5.0, 3)),
+    }
+
+
+def _fast_and_matrix(mdl: dict[str, np.ndarray]) -> tuple[KalmanFilter, KalmanFilter]:
+    args = (np.zeros(3), mdl["P0"], mdl["F"], mdl["H"], mdl["Q"], mdl["R"])
+    fast, ref = KalmanFilter(*args), KalmanFilter(*args)
+    ref.fast_path = False
+
+    def no_matrix(z: np.ndarray) -> None:
+        raise AssertionError("the scalar path fell back to the matrix path")
+
+    fast._matrix_update = no_matrix  # type: ignore[method-assign,assignment]
+    return fast, ref
+
+
+@pytest.mark.parametrize("m", [1, 2, 4, 5, SCALAR_MAX_DIM_Z])
+@pytest.mark.parametrize("diagonal_r", [True, False])
+def test_kf_scalar_path_equals_matrix_path(m: int, diagonal_r: bool) -> None:
+    """Random models and sequences with dt <= 0, Q overrides, non-finite z and gating."""
+    rng = np.random.default_rng(100 * m + diagonal_r)
+    mdl = _random_model(rng, m, diagonal_r)
+    fast, ref = _fast_and_matrix(mdl)
+    assert fast._rows is not None and (fast._white is None) == (diagonal_r or m == 1)
+    gate = float(chi2.ppf(0.999, m))
+    fast.nis_gate = ref.nis_gate = gate
+    seen = {"gated": 0, "skipped": 0, "accepted": 0}
+    for k in range(120):
+        dt = (0.1, 0.0, -0.2, 0.3)[k % 4] if k % 5 == 0 else 0.1
+        Qk = mdl["Q"] * rng.uniform(0.1, 3.0) if k % 3 == 0 else None
+        z = mdl["H"] @ ref.x + rng.normal(size=m) * 1.5
+        if k % 17 == 5:
+            z[rng.integers(m)] = (np.nan, np.inf, -np.inf)[k % 3]
+        elif k % 11 == 3:
+            z[rng.integers(m)] += 30.0  # an outlier for the gate
+        fast.predict(dt, Qk)
+        ref.predict(dt, Qk)
+        np.testing.assert_allclose(fast.P, ref.P, rtol=1e-9, atol=1e-9)
+        a, b = fast.update(z), ref.update(z)
+        assert (a.gated, a.skipped) == (b.gated, b.skipped)
+        seen["gated" if a.gated else "skipped" if a.skipped else "accepted"] += 1
+        np.testing.assert_allclose(a.mean, b.mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(a.cov, b.cov, rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(a.cov, a.cov.T)
+        assert isinstance(fast.x, np.ndarray) and fast.P.shape == (3, 3)
+        if a.skipped:
+            assert math.isnan(a.nis) and math.isnan(a.loglik)
+        else:
+            assert math.isclose(a.nis, b.nis, rel_tol=1e-9, abs_tol=1e-9)
+            assert math.isclose(a.loglik, b.loglik, rel_tol=1e-9, abs_tol=1e-9)
+            np.testing.assert_allclose(fast.y, ref.y, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(fast.S, ref.S, rtol=1e-9, atol=1e-9)
+    assert min(seen.values()) >= 3, seen
+
+
+@pytest.mark.parametrize("diagonal_r", [True, False])
+def test_kf_scalar_path_matches_filterpy(diagonal_r: bool) -> None:
+    rng = np.random.default_rng(31 + diagonal_r)
+    mdl = _random_model(rng, 4, diagonal_r)
+    ours, _ = _fast_and_matrix(mdl)
+    fp = FpKF(3, 4)
+    fp.x, fp.P, fp.F, fp.H, fp.Q, fp.R = (np.zeros(3), mdl["P0"].copy(), mdl["F"], mdl["H"],
+                                          mdl["Q"], mdl["R"])  # fmt: skip
+    for k in range(80):
+        z = mdl["H"] @ fp.x + rng.normal(size=4)
+        Qk = mdl["Q"] * 2.0 if k % 4 == 1 else None
+        if k % 9 != 4:  # every ninth step: dt = 0, no predict
+            fp.predict(Q=Qk)
+        ours.predict(0.1 if k % 9 != 4 else 0.0, Qk)
+        skip = k % 13 == 6
+        fp.update(None if skip else z)
+        e = ours.update(np.full(4, np.nan) if skip else z)
+        assert e.skipped == skip
+        np.testing.assert_allclose(e.mean, fp.x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(e.cov, fp.P, rtol=1e-9, atol=1e-9)
+        if not skip:
+            assert math.isclose(e.loglik, fp.log_likelihood, rel_tol=1e-9, abs_tol=1e-9)
+            np.testing.assert_allclose(ours.S, fp.S, rtol=1e-9, atol=1e-9)
+            np.testing.assert_allclose(ours.y, fp.y, rtol=1e-9, atol=1e-9)
+
+
+def test_kf_scalar_loglik_with_correlated_r_is_gaussian_logpdf() -> None:
+    """Whitening a non-diagonal R: the log det L Jacobian term is in the log-likelihood."""
+    rng = np.random.default_rng(5)
+    mdl = _random_model(rng, 4, diagonal_r=False)
+    kf, _ = _fast_and_matrix(mdl)
+    for _ in range(5):
+        kf.predict(0.1)
+        x, P = kf.x.copy(), kf.P.copy()
+        z = mdl["H"] @ x + rng.normal(size=4)
+        e = kf.update(z)
+        S = mdl["H"] @ P @ mdl["H"].T + mdl["R"]
+        y = z - mdl["H"] @ x
+        assert math.isclose(e.nis, float(y @ np.linalg.solve(S, y)), rel_tol=1e-10)
+        assert math.isclose(e.loglik, multivariate_normal(mdl["H"] @ x, S).logpdf(z), rel_tol=1e-10)
+
+
+def test_kf_path_selection_and_fallback() -> None:
+    kf = paper_kf()
+    assert kf._rows is not None  # the paper's model: 3 states, 4 wheels, diagonal R
+    assert (
+        KalmanFilter(np.zeros(2), np.eye(2), np.eye(2), np.eye(2), np.eye(2), np.eye(2))._rows
+        is None
+    )
+    wide = np.ones((SCALAR_MAX_DIM_Z + 1, 3))
+    big = KalmanFilter(np.zeros(3), P0, np.eye(3), wide, Q, np.eye(SCALAR_MAX_DIM_Z + 1))
+    assert big._rows is None
+    # reassigning R (or H) re-derives the constants: equal to a filter built with them
+    kf.R = 2.0 * np.eye(4) + 0.3
+    fresh = KalmanFilter(np.zeros(3), P0, np.eye(3), H, Q, 2.0 * np.eye(4) + 0.3)
+    z = np.array([6.0, 7.0, 6.5, 6.2])
+    a, b = kf.step(z, 0.1), fresh.step(z, 0.1)
+    assert kf._white is not None
+    np.testing.assert_array_equal(a.mean, b.mean)
+    assert a.loglik == b.loglik
+    # a P the scalar path cannot use goes to the matrix path, which raises as before
+    kf.P = np.full((3, 3), np.nan)
+    with pytest.raises(FilterError, match="not finite"):
+        kf.update(z)
+
+
+def test_kf_scalar_path_det_out_of_range_falls_back() -> None:
+    """prod s_i below 1e-300 (tiny P and R, 8 measurements): the matrix path decides."""
+    rng = np.random.default_rng(8)
+    Hm = rng.normal(size=(8, 3))
+    args = (np.zeros(3), 1e-40 * np.eye(3), np.eye(3), Hm, 1e-40 * np.eye(3), 1e-40 * np.eye(8))
+    fast, ref = KalmanFilter(*args), KalmanFilter(*args)
+    ref.fast_path = False
+    calls = []
+    matrix_update = fast._matrix_update
+
+    def counted(z: np.ndarray) -> Estimate:
+        calls.append(1)
+        return matrix_update(z)
+
+    fast._matrix_update = counted  # type: ignore[method-assign]
+    z = Hm @ np.full(3, 1e-20)
+    a, b = fast.step(z, 0.1), ref.step(z, 0.1)
+    assert calls and math.isfinite(a.loglik) and a.loglik == b.loglik
+    np.testing.assert_array_equal(a.cov, b.cov)
