@@ -202,3 +202,24 @@ def test_check_config_cli_ok() -> None:
     res = run_cli("check-config", "config/robotd.yaml")
     assert res.returncode == 0, res.stderr
     assert "ok" in res.stdout
+
+
+def _leaf_keys(d: dict[str, object], prefix: str = "") -> list[str]:
+    out: list[str] = []
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        is_section = isinstance(v, dict) and k not in ("pins", "invert")
+        out += _leaf_keys(v, key + ".") if is_section else [key]  # type: ignore[arg-type]
+    return out
+
+
+def test_every_key_is_documented() -> None:
+    doc = (REPO / "docs" / "config.md").read_text()
+    keys = _leaf_keys(config.to_dict(config.load()))
+    missing = []
+    for key in keys:
+        section, _, leaf = key.rpartition(".")
+        # a row may name several keys of one section: `a.b`, `.c`
+        if f"`{key}`" not in doc and not (section and f"`.{leaf}`" in doc and section in doc):
+            missing.append(key)
+    assert not missing, f"docs/config.md does not describe: {missing}"
