@@ -172,17 +172,16 @@ def _versions() -> dict[str, Any]:
         "platform": platform.platform(),
     }
     try:
-        here = Path(__file__).resolve().parents[2]
-        v["git"] = (
-            subprocess.run(
-                ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
-                capture_output=True,
-                text=True,
-                timeout=5,
-                check=False,
+        here = str(Path(__file__).resolve().parents[2])
+
+        def git(*cmd: str) -> str:
+            return subprocess.run(
+                ["git", "-C", here, *cmd], capture_output=True, text=True, timeout=5, check=False
             ).stdout.strip()
-            or None
-        )
+
+        v["git"] = git("rev-parse", "--short", "HEAD") or None
+        # uncommitted changes to the code the runs execute (the commit alone does not say)
+        v["git_dirty"] = bool(git("status", "--porcelain", "--", "robotd")) if v["git"] else None
     except (OSError, subprocess.SubprocessError):
         v["git"] = None
     return v
