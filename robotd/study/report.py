@@ -105,12 +105,16 @@ def render(
     ]
     if campaign:
         a = campaign.get("args", {})
+        ver = campaign.get("versions", {})
         parts.append(
             "<p class='note'>Simulated campaign: "
             f"roads {html.escape(', '.join(a.get('roads', [])))}, {a.get('runs')} runs per road of "
             f"{a.get('duration_s')} s, campaign seed {a.get('seed')}; command "
             f"<code>{html.escape(campaign.get('command', ''))}</code>; "
-            f"{_f(campaign.get('elapsed_s'), '.1f')} s for the runs on {campaign.get('jobs')} processes.</p>"
+            f"{_f(campaign.get('elapsed_s'), '.1f')} s for the runs on {campaign.get('jobs')} processes; "
+            f"robotd {html.escape(str(ver.get('robotd')))} at git {html.escape(str(ver.get('git')))}"
+            + (" with uncommitted changes" if ver.get("git_dirty") else "")
+            + ".</p>"
         )
     parts.append(
         f"<p class='note'>{doc.get('inputs', '?')} runs analysed; total {_f(doc.get('elapsed_s'), '.1f')} s. "
