@@ -174,29 +174,26 @@ def measure(
                 cmd += ["--connect", ep, "--set", f"robot.name={name}", *robot_mode]
                 for item in robot_sets:
                     cmd += ["--set", item]
-                procs.append(
-                    subprocess.Popen(
-                        cmd,
-                        cwd=_proc.ROOT,
-                        env=env,
-                        stdout=subprocess.DEVNULL,
-                        stderr=subprocess.DEVNULL,
+                with open(Path(tmp) / f"{name}.log", "wb") as log:
+                    procs.append(
+                        subprocess.Popen(
+                            cmd, cwd=_proc.ROOT, env=env, stdout=subprocess.DEVNULL, stderr=log
+                        )
                     )
-                )
                 time.sleep(stagger_s)
             t0 = time.monotonic()
             deadline = t0 + duration_s + 60
             while time.monotonic() < deadline and any(p.poll() is None for p in procs):
-                if all(p.poll() is None for p in procs):
-                    running = {r for (r, _t) in list(reader.seqs)}
-                    if len(running) == n_robots:
-                        s = _proc.sample_cpu(watch.pid)
-                        if s is not None:
-                            cpu_watch.append(s)
-                        for i, p in enumerate(procs):
-                            rs = _proc.sample_cpu(p.pid)
-                            if rs is not None:
-                                cpu_robots[i].append(rs)
+                # CPU while every robot publishes, until the first one ends
+                started = len({r for (r, _t) in list(reader.seqs)}) == n_robots
+                if started and all(p.poll() is None for p in procs):
+                    s = _proc.sample_cpu(watch.pid)
+                    if s is not None:
+                        cpu_watch.append(s)
+                    for i, p in enumerate(procs):
+                        rs = _proc.sample_cpu(p.pid)
+                        if rs is not None:
+                            cpu_robots[i].append(rs)
                 time.sleep(0.5)
             for p in procs:
                 try:
@@ -212,7 +209,12 @@ def measure(
             if router is not None:
                 _proc.stop(router)
         reader.join(5)
-    codes = [p.returncode for p in procs]
+        codes = [p.returncode for p in procs]
+        failed = {}
+        for name, code in zip(names, codes, strict=True):
+            if code != 0:
+                text = (Path(tmp) / f"{name}.log").read_text(errors="replace").strip()
+                failed[name] = f"exit {code}: " + " | ".join(text.splitlines()[-3:])
     lost_inside = lost_after = before_route = 0
     per_topic: dict[str, int] = defaultdict(int)
     delivered = expected = dropped = 0
@@ -245,8 +247,8 @@ def measure(
             expected += last_seq + 1
     if len(cpu_watch) < 2:
         raise RuntimeError(
-            f"{layout}: the ten robots were never all running together "
-            f"(exit codes {codes}, {reader.lines} lines from watch)"
+            f"{layout}: the robots were never all running together "
+            f"({reader.lines} lines from watch; failed: {failed})"
         )
     robot_pcts = [_proc.percent_of_core(c[0], c[-1]) for c in cpu_robots if len(c) >= 2]
     return {
@@ -255,6 +257,7 @@ def measure(
         "duration_s": duration_s,
         "load_before": load,
         "exit_codes": codes,
+        "failed": failed,
         "lines": reader.lines,
         "bad_lines": reader.bad,
         "expected": expected,
@@ -282,14 +285,25 @@ def _row(
 
 def _rows(m: dict[str, Any]) -> list[dict[str, Any]]:
     tag = f"{m['layout']}, {m['robots']} robots, {m['duration_s']:g} s"
-    clean_exit = all(c == 0 for c in m["exit_codes"]) and not m["missing_final_status"]
+    failed = m["failed"]
+    why = ""
+    if failed:
+        first = next(iter(failed.items()))
+        why = f"; {first[0]}: {first[1][:90]}"
     return [
+        _row(
+            f"robots that ended early or failed ({m['layout']}{why})",
+            len(failed),
+            f"of {m['robots']}",
+            "0",
+            not failed,
+        ),
         _row(
             f"messages lost ({tag}; of {m['expected']:,})",
             m["lost"],
             "messages",
             "0",
-            m["lost"] == 0 and clean_exit,
+            m["lost"] == 0 and not m["missing_final_status"],
         ),
         _row(
             f"not delivered before the route was up ({m['layout']})",
