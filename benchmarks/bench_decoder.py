@@ -20,7 +20,10 @@ calls the encoder's when_changed callback synchronously; the "mock pins only" ro
 the same loop with no encoder attached, so the encoder's own share is the difference.
 The callback-only row calls the encoder's edge handler directly (decoder cost per edge).
 On a real Pi the limit is the backend's callback delivery, not this decoder (see
-docs/gpio.md).
+docs/gpio.md). The glitch-filter row uses a 1 us filter: edges here come about 5 us
+apart (a channel pulse about 10 us), and a filter longer than a pulse removes real
+edges by definition (as pigpio's native filter does); the cost per edge does not depend
+on the filter time.
 """
 
 NOMINAL_EDGES_PER_S = 4 * 200 * 10  # four wheels, 200 counts per 0.1 s
@@ -52,7 +55,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
     base_s = _drive(f, 5, 6, edges)
     f.close()
 
-    for glitch_us in (0, 50):
+    for glitch_us in (0, 1):
         f = MockFactory(pin_class=MockPWMPin)
         enc = QuadratureEncoder(5, 6, glitch_filter_us=glitch_us, pin_factory=f)
         dt = _drive(f, 5, 6, edges)

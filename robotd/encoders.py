@@ -128,9 +128,10 @@ class QuadratureEncoder(Device):
 
     ``glitch_filter_us``: on pigpio the pin's native glitch filter is used (edges are
     then delayed by that time). Elsewhere a software filter applies: a pulse on one
-    channel shorter than ``glitch_filter_us`` (two edges of that channel with no other
-    edge between them, restoring its level) leaves count, illegal and last-edge tick as
-    if it had not happened.
+    channel shorter than ``glitch_filter_us`` (two edges of that channel, restoring its
+    level) leaves count, illegal and last-edge tick as if it had not happened; an edge of
+    the other channel inside the pulse (up to two) is kept, decoded as if the pulse had
+    not been there (a pulse straddling a real edge would otherwise cost a whole cycle).
     """
 
     def __init__(
@@ -153,7 +154,11 @@ class QuadratureEncoder(Device):
         self._illegal = 0
         self._tick: Any = None
         self._prev_tick: Any = None
-        self._undo: tuple[int, tuple[int, int, int, Any, Any]] | None = None
+        #: A pulse that may be a glitch: (bit, tick of its first edge, state before it,
+        #: other-channel edges since as (bit, level, tick)).
+        self._undo: (
+            tuple[int, Any, tuple[int, int, int, Any, Any], list[tuple[int, Any, Any]]] | None
+        ) = None
         self._glitch_s = 0.0
         self.pin_factory.reserve_pins(self, pin_a, pin_b)
         try:
@@ -195,19 +200,32 @@ class QuadratureEncoder(Device):
                 return
             if self._glitch_s:
                 u = self._undo
-                if (
-                    u is not None
-                    and u[0] == bit
-                    and self._ticks_diff(tick, self._tick) < self._glitch_s
-                ):
-                    self._levels, self._count, self._illegal, self._tick, self._prev_tick = u[1]
-                    self._undo = None
-                    return
-                self._undo = (bit, (old, self._count, self._illegal, self._tick, self._prev_tick))
-            self._count += TRANSITIONS[(old << 2) | new]
-            self._levels = new
-            self._prev_tick = self._tick
-            self._tick = tick
+                if u is not None and self._ticks_diff(tick, u[1]) < self._glitch_s:
+                    if u[0] == bit:  # the pulse ended within the filter time: forget it
+                        self._levels, self._count, self._illegal, self._tick, self._prev_tick = u[2]
+                        self._undo = None
+                        for obit, olevel, otick in u[3]:  # edges of the other channel stay
+                            self._step(obit, olevel, otick)
+                        return
+                    if len(u[3]) < 2:  # the other channel moved inside the pulse
+                        u[3].append((bit, level, tick))
+                        self._step(bit, level, tick)
+                        return
+                state = (old, self._count, self._illegal, self._tick, self._prev_tick)
+                self._undo = (bit, tick, state, [])
+            self._step(bit, level, tick)
+
+    def _step(self, bit: int, level: Any, tick: Any) -> None:
+        """Decode one edge (the lock is held): the transition table, no glitch bookkeeping."""
+        old = self._levels
+        new = (old | bit) if level else (old & ~bit)
+        if new == old:
+            self._illegal += 1
+            return
+        self._count += TRANSITIONS[(old << 2) | new]
+        self._levels = new
+        self._prev_tick = self._tick
+        self._tick = tick
 
     # -- reading ------------------------------------------------------------------------------
 

@@ -227,9 +227,10 @@ def test_glitch_filter_across_wrap() -> None:
     q.set_levels(0b01)  # B back after 50 us: a glitch, undone with its falling edge
     assert enc.count == before.count + 1
     assert enc.illegal == 0
-    f.now_us += 1000
     q.pos = 3
-    q.step(5)
+    for _ in range(5):  # real edges, 1 ms apart (edges closer than the filter are pulses)
+        f.now_us += 1000
+        q.step(1)
     assert enc.count == before.count + 6
     enc.close()
 

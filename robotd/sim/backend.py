@@ -388,10 +388,15 @@ class SimulatedRobot:
         pa, pb = self._enc_a[i], self._enc_b[i]
         if newq == -2 or newq == -3:  # glitch pulse on A (-2) or B (-3)
             pin = pa if newq == -2 else pb
-            if pin.state:
-                pin.drive_low()
-            else:
+            target = self._target(i, t)
+            if up or target is None:  # the pulse starts (or, unplugged, ends): the line flips
+                level = not pin.state
+            else:  # the pulse ends: the line shows the encoder's level again, so a real
+                level = target[0] if newq == -2 else target[1]  # edge inside it is kept
+            if level and not pin.state:
                 pin.drive_high()
+            elif not level and pin.state:
+                pin.drive_low()
             return
         if newq >= 0:
             self._outq[i] = newq
