@@ -11,6 +11,7 @@ exception inside a loop, and stop-motors after a SIGKILLed daemon with a custom 
 from __future__ import annotations
 
 import configparser
+import itertools
 import json
 import os
 import signal
@@ -121,9 +122,9 @@ def test_sigstop_1s_latches_overrun_and_the_watchdog_gap_is_measured(tmp_path: P
         probe.close()
         notify.close()
     text = log.read_text(errors="replace")
-    gaps = [b - a for a, b in zip(pings, pings[1:], strict=False) if a >= t_stop - 0.2]
+    gaps = [b - a for a, b in itertools.pairwise(pings) if a >= t_stop - 0.2]
     gap = max(gaps)
-    normal = [b - a for a, b in zip(pings, pings[1:], strict=False) if b < t_stop]
+    normal = [b - a for a, b in itertools.pairwise(pings) if b < t_stop]
     wd = watchdog_sec()
     print(
         f"\nSIGSTOP 1 s: watchdog ping gap {gap:.3f} s (normal max {max(normal):.3f} s); "
