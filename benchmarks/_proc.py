@@ -120,3 +120,12 @@ def loadavg() -> str:
         return " ".join(Path("/proc/loadavg").read_text().split()[:3])
     except OSError:
         return "?"
+
+
+def steal_s() -> float:
+    """CPU time the hypervisor took from this VM's vCPUs so far, summed (s; 0 on bare metal)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    except OSError:
+        return 0.0
+    return int(fields[8]) / CLK_TCK if len(fields) > 8 else 0.0

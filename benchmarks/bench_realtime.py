@@ -54,8 +54,12 @@ needed the GIL, held by one of the daemon's ordinary threads (the main thread's 
 supervision loop, the estimator, the publisher) that other processes had preempted, a
 priority inversion through the GIL. With every Python thread of the daemon under
 SCHED_FIFO (control at `control.realtime_priority` = 10, the others at 9; Zenoh's
-threads stay ordinary) the p99 fell to 0.04-0.11 ms under the same load. The remaining
-error is the kernel's timer and wake-up path. On the Pi the systemd unit must allow it
+threads stay ordinary) the p99 fell to 0.04-0.11 ms under the same load. What remains in
+the p99 is the kernel's timer and wake-up path. The max is another matter: one stall of
+tens of ms that hits both daemons at the same instant (the "within 1 s of each other"
+row) comes from outside them, when the machine as a whole did not run them; this machine
+is a virtual machine whose vCPUs the host can preempt (the steal row, counted in whole
+10 ms ticks) and is shared with other jobs. On the Pi the systemd unit must allow it
 (LimitRTPRIO, RestrictRealtime=no; docs/deploy.md); when refused, the daemon logs one
 line and runs like the `realtime_priority=0` row.
 
@@ -125,6 +129,7 @@ def measure(
             with _proc.cpu_hog() if hog else contextlib.nullcontext():
                 time.sleep(0.5)  # let the hog settle on its core
                 load = _proc.loadavg()
+                steal0 = _proc.steal_s()
                 t_start = time.monotonic()
                 try:
                     for n, sets in variants.items():
@@ -152,6 +157,7 @@ def measure(
                 raise RuntimeError(f"robotd sim ({n}) exited {p.returncode}:\n{''.join(err[-10:])}")
             reports[n] = json.loads(path.read_text()) if path.exists() else {}
     wall_s = time.monotonic() - t_start
+    steal_ms = (_proc.steal_s() - steal0) * 1e3
     out: dict[str, dict[str, Any]] = {}
     for n in variants:
         wheels: list[dict[str, Any]] = []
@@ -174,6 +180,7 @@ def measure(
         # a scheduled period either: keep the samples taken while the motors ran
         running = [w for w in wheels[1:] if any(abs(d) > 0 for d in w["duty"])]
         errors_ms = [abs(w["dt"] - PERIOD_S) * 1e3 for w in running]
+        worst = max(running, key=lambda w: abs(w["dt"] - PERIOD_S)) if running else None
         seqs = [w["seq"] for w in wheels]
         gaps = sum(max(0, b - a - 1) for a, b in itertools.pairwise(seqs))
         last = status[-1]
@@ -198,6 +205,8 @@ def measure(
             "err_p50_ms": p50,
             "err_p99_ms": p99,
             "err_max_ms": max(errors_ms) if errors_ms else float("nan"),
+            "err_max_stamp": worst["stamp"] if worst is not None else float("nan"),
+            "steal_ms": steal_ms,
             "status_p99_ms": float(last["period_p99_ms"]),
             "status_max_ms": float(last["period_max_ms"]),
             "overruns": int(last["overruns"]),
@@ -299,6 +308,12 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
         ),
         _row("same run, control.realtime_priority=0: overruns", o["overruns"], ""),
         _row("same run, control.realtime_priority=0: CPU", o["cpu_pct"], "% of a core"),
+        _row(
+            "both daemons' largest period errors within 1 s of each other",
+            "yes" if abs(m["err_max_stamp"] - o["err_max_stamp"]) < 1.0 else "no",
+            "",
+        ),
+        _row("CPU steal time during the run (vCPUs preempted by the host)", m["steal_ms"], "ms"),
     ]
     return rows
 
