@@ -624,7 +624,7 @@ def _file_sets(path: str | None, dotted: str) -> bool:
 
     try:
         node: Any = yaml.safe_load(open(path, encoding="utf-8"))  # noqa: SIM115
-    except (OSError, yaml.YAMLError):
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
         return False  # config.load reports it
     for part in dotted.split("."):
         if not isinstance(node, dict) or part not in node:

@@ -1,0 +1,68 @@
+"""Issue 9, item 8: every entry point that reads a file, given a missing, empty, truncated
+or foreign file: a clear line naming it, a non-zero exit, no traceback.
+
+Runs `robotd.cli.main` in-process (the same code path as the console script; it is the
+CLI's last line of defence that keeps tracebacks from users, so an escaping exception
+fails the test). tests/test_laptop_files.py, test_laptop_mcapio.py and
+test_study_analyze.py cover the readers' own cases in more depth; this is the matrix.
+"""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robotd import cli
+
+PNG = b"\x89PNG\r\n\x1a\n" + b"\x00" * 64
+
+
+def files(d: Path) -> dict[str, Path]:
+    out = {
+        "missing": d / "nope.mcap",
+        "directory": d / "adir",
+        "empty": d / "empty.mcap",
+        "foreign PNG": d / "picture.mcap",
+        "truncated MCAP": d / "cut.mcap",
+        "foreign npz": d / "other.npz",
+        "compressed junk": d / "junk.npz",
+    }
+    out["directory"].mkdir()
+    out["empty"].write_bytes(b"")
+    out["foreign PNG"].write_bytes(PNG)
+    out["truncated MCAP"].write_bytes(b"\x89MCAP0\r\n" + b"\x01\x02")
+    np.savez(out["foreign npz"], weights=np.arange(3))
+    out["compressed junk"].write_bytes(zlib.compress(b"not a zip"))
+    return out
+
+
+KINDS = ["missing", "directory", "empty", "foreign PNG", "truncated MCAP", "foreign npz",
+         "compressed junk"]  # fmt: skip
+COMMANDS = {
+    "replay": lambda p, d: ["replay", str(p)],
+    "plot": lambda p, d: ["plot", str(p), "--out", str(d / "figs")],
+    "analyze": lambda p, d: ["analyze", str(p), "--out", str(d / "an"), "--no-figures"],
+    "check-config": lambda p, d: ["check-config", str(p)],
+    "sim --config": lambda p, d: ["sim", "--config", str(p)],
+    "stop-motors --config": lambda p, d: ["stop-motors", "--config", str(p)],
+}
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_bad_files_give_one_clear_line_and_a_non_zero_exit(
+    command: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    paths = files(tmp_path)
+    for kind in KINDS:
+        p = paths[kind]
+        code = cli.main(COMMANDS[command](p, tmp_path))
+        err = capsys.readouterr().err
+        assert code != 0, (command, kind, err)
+        assert "Traceback" not in err and "internal error" not in err, (command, kind, err)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert lines and all(ln.startswith("robotd: ") for ln in lines), (command, kind, err)
+        assert p.name in err, (command, kind, err)  # names the file
+        assert len(lines) <= 3, (command, kind, err)
