@@ -30,6 +30,12 @@ def rss_kib() -> int:
     return -1
 
 
+def road_bytes(rig: Rig) -> int:
+    """Bytes of the simulated road's generated series (kept for the whole run, by design)."""
+    rp = next(v for v in vars(rig.robot.physics).values() if type(v).__name__ == "RoadProcess")
+    return sum(v.nbytes for v in vars(rp).values() if hasattr(v, "nbytes"))
+
+
 def virtual_soak(
     duration_s: float, *, road: str = "ice", progress: Callable[[float], None] | None = None
 ) -> dict[str, Any]:
@@ -76,11 +82,16 @@ def virtual_soak(
                 messages.decode(outbox.get_nowait())
             if k == warm:
                 gc.collect()
-                marks["start"] = (k * cfg.period_s, rss_kib(), len(gc.get_objects()))
+                marks["start"] = (
+                    k * cfg.period_s,
+                    rss_kib(),
+                    len(gc.get_objects()),
+                    road_bytes(rig),
+                )
             if progress is not None and (k % round(300 / cfg.period_s) == 0 or k == warm):
                 progress(k * cfg.period_s)
         gc.collect()
-        marks["end"] = (steps * cfg.period_s, rss_kib(), len(gc.get_objects()))
+        marks["end"] = (steps * cfg.period_s, rss_kib(), len(gc.get_objects()), road_bytes(rig))
         faults = list(rig.core.faults)
         mode = rig.core.mode
         P = {kind: f.P.diagonal().tolist() for kind, f in est.filters.items()}
@@ -94,6 +105,8 @@ def virtual_soak(
         "rss_kib_end": marks["end"][1],
         "gc_objects_start": marks["start"][2],
         "gc_objects_end": marks["end"][2],
+        "sim_road_kib_start": marks["start"][3] // 1024,
+        "sim_road_kib_end": marks["end"][3] // 1024,
         "max_queue_length": max_q,
         "seq_breaks": seq_breaks,
         "last_seq": last_seq,
@@ -109,5 +122,8 @@ def test_virtual_soak_3_min_on_ice_memory_flat_queue_bounded_seq_unbroken() -> N
     assert out["seq_breaks"] == 0 and out["last_seq"] == out["steps"]
     assert out["faults"] == [] and out["mode_at_end"] == "trial"
     assert out["max_queue_length"] == 3  # wheels + 2 estimates per period, drained each period
-    assert out["rss_kib_end"] - out["rss_kib_start"] < 4096, out
-    assert out["gc_objects_end"] - out["gc_objects_start"] < 2000, out
+    assert out["gc_objects_end"] - out["gc_objects_start"] < 200, out  # no Python objects pile up
+    # RSS grows with the simulator's road series (kept whole, about 34 KiB per simulated s
+    # on ice: docs/reliability.md); beyond that it must be flat
+    road = out["sim_road_kib_end"] - out["sim_road_kib_start"]
+    assert out["rss_kib_end"] - out["rss_kib_start"] < 3 * road + 2048, out
