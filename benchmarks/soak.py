@@ -28,6 +28,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -67,7 +68,7 @@ def soak_real(duration_s: float, road: str = "ice") -> dict[str, Any]:
     name = f"soak{os.getpid()}"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
     env.pop("NOTIFY_SOCKET", None)
-    log = open(ROOT / "benchmarks" / f".soak-{name}.log", "wb")  # noqa: SIM115
+    log = open(Path(tempfile.gettempdir()) / f"robotd-{name}.log", "wb")  # noqa: SIM115
     proc = subprocess.Popen(
         [sys.executable, "-m", "robotd", "sim", "--road", road, "--duration", str(duration_s),
          "--listen", ep, "--set", f"robot.name={name}"],
