@@ -153,7 +153,11 @@ def soak_real(duration_s: float, road: str = "ice") -> dict[str, Any]:
 
 def soak_virtual(duration_s: float, road: str = "ice") -> dict[str, Any]:
     sys.path.insert(0, str(ROOT / "tests"))
-    from test_reliability_soak import virtual_soak  # the test's own harness
+    import importlib
+
+    virtual_soak = importlib.import_module(
+        "test_reliability_soak"
+    ).virtual_soak  # the test's harness
 
     def progress(t: float) -> None:
         print(f"soak: {t:7.0f} s virtual", file=sys.stderr)
