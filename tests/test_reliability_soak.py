@@ -123,7 +123,6 @@ def test_virtual_soak_3_min_on_ice_memory_flat_queue_bounded_seq_unbroken() -> N
     assert out["faults"] == [] and out["mode_at_end"] == "trial"
     assert out["max_queue_length"] == 3  # wheels + 2 estimates per period, drained each period
     assert out["gc_objects_end"] - out["gc_objects_start"] < 200, out  # no Python objects pile up
-    # RSS grows with the simulator's road series (kept whole, about 34 KiB per simulated s
-    # on ice: docs/reliability.md); beyond that it must be flat
-    road = out["sim_road_kib_end"] - out["sim_road_kib_start"]
-    assert out["rss_kib_end"] - out["rss_kib_start"] < 3 * road + 2048, out
+    # the simulator's road keeps only its last RETAIN_S seconds, so nothing grows with time
+    assert out["sim_road_kib_end"] < 1024, out
+    assert out["rss_kib_end"] - out["rss_kib_start"] < 2048, out

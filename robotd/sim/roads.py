@@ -28,6 +28,10 @@ KNOT_S = 0.01
 #: Seconds generated per chunk.
 CHUNK_S = 1.0
 _KNOTS_PER_CHUNK = round(CHUNK_S / KNOT_S)
+#: How much of the past a `RoadProcess` keeps (s): older knots are dropped, so a long
+#: `robotd sim` run or soak holds a bounded series; looking further back is an error.
+RETAIN_S = 30.0
+_RETAIN_KNOTS = round(RETAIN_S / KNOT_S)
 
 
 @dataclass(frozen=True)
@@ -292,6 +296,7 @@ class RoadProcess:
         self._mu_state = np.full(n, road.mu)
         self._bump_state = np.zeros(n)
         self._chunks = 0
+        self._base = 0  # absolute knot index of row 0 of every series (older ones dropped)
         self._cache_k = -1
         self._cache: tuple[list[float], list[float], float] = ([], [], 0.0)
         self._sink_cache_k = -1
@@ -316,7 +321,8 @@ class RoadProcess:
     # -- generation -------------------------------------------------------------------------
 
     def _ensure_overlay(self, knots: int) -> None:
-        have = self._yaw_add.shape[0]
+        """Overlays cover absolute knots up to `knots` (exclusive)."""
+        have = self._base + self._yaw_add.shape[0]
         if knots > have:
             extra = knots - have
             self._mu_factor = np.vstack([self._mu_factor, np.ones((extra, self.n))])
@@ -359,9 +365,20 @@ class RoadProcess:
                 out.append((wheel, round(s / KNOT_S), round((s + dur) / KNOT_S), strength))
         return out
 
+    def _drop_old(self, before_knot: int) -> None:
+        """Forget every series row before absolute knot `before_knot`."""
+        drop = before_knot - self._base
+        if drop <= 0:
+            return
+        for name in ("_mu", "_torque", "_yaw", "_mu_factor", "_torque_add", "_yaw_add", "_sink"):
+            setattr(self, name, getattr(self, name)[drop:].copy())
+        self._base = before_knot
+
     def _generate_chunk(self) -> None:
         r = self.road
         c = self._chunks
+        self._drop_old(c * _KNOTS_PER_CHUNK - _RETAIN_KNOTS)
+        b0 = self._base
         t0, t1 = c * CHUNK_S, (c + 1) * CHUNK_S
         k0, k1 = c * _KNOTS_PER_CHUNK, (c + 1) * _KNOTS_PER_CHUNK
         mu = self._ou(self._mu_state, r.mu, r.mu_std, r.mu_tau_s)
@@ -369,15 +386,17 @@ class RoadProcess:
         self._ensure_overlay(k1)
         for wheel, a, b, strength in self._episodes(r.bursts, t0, t1):
             self._ensure_overlay(b)
-            self._mu_factor[a:b, wheel] = np.minimum(self._mu_factor[a:b, wheel], strength)
+            self._mu_factor[a - b0 : b - b0, wheel] = np.minimum(
+                self._mu_factor[a - b0 : b - b0, wheel], strength
+            )
         for wheel, a, b, strength in self._episodes(r.sinks, t0, t1):
             self._ensure_overlay(b)
-            if not np.isnan(self._sink[a, wheel]):
+            if not np.isnan(self._sink[a - b0, wheel]):
                 continue  # already sunk: the wheel is in the sand's grip
             # -strength rad/s, back to 0 over the last `sink_release` of the episode
             left = (b - np.arange(a, b)) / max(r.sink_release * (b - a), 1.0)
             target = -strength * np.minimum(1.0, left)
-            self._sink[a:b, wheel] = target
+            self._sink[a - b0 : b - b0, wheel] = target
         kk = r.kicks
         if kk.rate_hz > 0:
             lo, hi = max(t0, kk.window_s[0]), min(t1, kk.window_s[1])
@@ -390,7 +409,7 @@ class RoadProcess:
                     self._ensure_overlay(b)
                     # a smooth pulse (half sine) so the body is kicked, not hammered
                     ph = np.sin(math.pi * (np.arange(b - a) + 0.5) / max(b - a, 1))
-                    self._yaw_add[a:b] += m * ph
+                    self._yaw_add[a - b0 : b - b0] += m * ph
         self._mu = np.vstack([self._mu, mu])
         self._torque = np.vstack([self._torque, bump])
         self._yaw = np.concatenate([self._yaw, np.zeros(k1 - k0)])
@@ -401,19 +420,24 @@ class RoadProcess:
     def knot(self, t_s: float) -> int:
         """Index of the knot holding time `t_s` (seconds since the run started)."""
         k = int(t_s / KNOT_S) if t_s > 0 else 0
-        while k >= self._yaw.shape[0]:
+        while k >= self._base + self._yaw.shape[0]:
             self._generate_chunk()
+        if k < self._base:
+            raise ValueError(
+                f"road data before t = {self._base * KNOT_S:.2f} s was dropped "
+                f"(a RoadProcess keeps the last {RETAIN_S:g} s)"
+            )
         return k
 
     def at(self, t_s: float) -> RoadSample:
         """The ground at `t_s` seconds (piecewise constant over 10 ms knots)."""
-        k = self.knot(t_s)
-        mu = np.maximum(self._mu[k] * self._mu_factor[k], self.road.mu_min)
+        i = self.knot(t_s) - self._base
+        mu = np.maximum(self._mu[i] * self._mu_factor[i], self.road.mu_min)
         return RoadSample(
             mu,
-            self._torque[k] + self._torque_add[k],
-            float(self._yaw_add[k]),
-            self._sink[k].copy(),
+            self._torque[i] + self._torque_add[i],
+            float(self._yaw_add[i]),
+            self._sink[i].copy(),
         )
 
     def at_lists(self, t_s: float) -> tuple[list[float], list[float], float]:
@@ -429,7 +453,7 @@ class RoadProcess:
         """Per wheel the speed a sink drags it to at `t_s` (rad/s, NaN = none); None if no sink."""
         k = self.knot(t_s)
         if k != self._sink_cache_k:
-            row = self._sink[k]
+            row = self._sink[k - self._base]
             self._sink_cache = None if np.isnan(row).all() else row.tolist()
             self._sink_cache_k = k
         return self._sink_cache
