@@ -172,7 +172,6 @@ def spd_run(steps: int = 1_000_000) -> dict[str, Any]:
 
     from robotd import config
     from robotd.estimator import Estimator
-    from robotd.filters import KalmanFilter
 
     out: dict[str, Any] = {"mode": "spd", "steps": steps}
     z = np.full(4, 6.54)
@@ -181,20 +180,25 @@ def spd_run(steps: int = 1_000_000) -> dict[str, Any]:
         flt = Estimator(config.load(None, [f"filter.kind={kind}", "filter.compare=[]"])).filters[
             kind
         ]
-        flt.R = 1e-9 * np.eye(4)
-        if isinstance(flt, KalmanFilter):
-            flt._blk[3:, 3:] = flt.R  # its Joseph-form block holds R
+        flt.R = 1e-9 * np.eye(4)  # the KF rebuilds its derived constants on the next update
         t0 = time.perf_counter()
-        min_eig, max_asym = math.inf, 0.0
+        min_eig, min_obs, max_asym, max_cross = math.inf, math.inf, 0.0, 0.0
+        obs = np.ix_([0, 2], [0, 2])  # vx, wz: what the wheels see
         for k in range(steps):
             flt.predict(0.1, zero)
             e = flt.update(z)
             if k % 1000 == 999 or k == steps - 1:
                 min_eig = min(min_eig, float(np.linalg.eigvalsh(e.cov).min()))
+                # eigvalsh resolves eigenvalues only to about eps * |P| (|P| = vy's 5.0), so
+                # the observable block, whose variances go to ~1e-19, is checked on its own
+                min_obs = min(min_obs, float(np.linalg.eigvalsh(e.cov[obs]).min()))
+                max_cross = max(max_cross, float(np.abs(e.cov[1, [0, 2]]).max()))
                 max_asym = max(max_asym, float(np.abs(e.cov - e.cov.T).max()))
         out[kind] = {
             "seconds": time.perf_counter() - t0,
             "min_eigenvalue": min_eig,
+            "min_eigenvalue_observable_block": min_obs,
+            "max_vy_cross_covariance": max_cross,
             "final_eigenvalues": np.linalg.eigvalsh(flt.P).tolist(),
             "max_asymmetry": max_asym,
             "finite": bool(np.all(np.isfinite(flt.P))),

@@ -31,6 +31,18 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+def add_config_args(
+    parser: argparse.ArgumentParser,
+    *,
+    config_file: bool = True,
+    set_help: str = "dotted.key=value override, validated like the file (repeatable)",
+) -> None:
+    """The shared ``--config PATH`` and repeatable ``--set dotted.key=value`` options."""
+    if config_file:
+        parser.add_argument("--config", metavar="PATH", help="YAML config file (default: built-in)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
+
+
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; only the `selected` subcommand's module is imported (fast start-up)."""
     parser = argparse.ArgumentParser(

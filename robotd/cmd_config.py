@@ -6,17 +6,12 @@ import argparse
 import json
 
 from robotd import config
+from robotd.cli import add_config_args
 
 
 def configure(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("path", help="YAML config file to check")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="dotted.key=value override, validated like the file (repeatable)",
-    )
+    add_config_args(p, config_file=False)
     p.add_argument(
         "--print",
         action="store_true",

@@ -578,16 +578,10 @@ class Daemon:
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
     """``robotd run`` / ``robotd sim`` arguments."""
+    from robotd.cli import add_config_args
     from robotd.transport import add_endpoint_args
 
-    parser.add_argument("--config", metavar="PATH", help="YAML config file (default: built-in)")
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="dotted.key=value override, validated like the file (repeatable)",
-    )
+    add_config_args(parser)
     add_endpoint_args(parser)
     if name == "sim":
         parser.add_argument("--road", help="simulated road: normal, ice, sand, blocked, grid")

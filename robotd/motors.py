@@ -298,14 +298,9 @@ def stop_motor_pins(cfg: Any, pin_factory: Any = None) -> list[int]:
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("--config", metavar="PATH", help="YAML config file (default: built-in)")
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="dotted.key=value override (repeatable)",
-    )
+    from robotd.cli import add_config_args
+
+    add_config_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from robotd.cli import add_config_args
 from robotd.errors import InputError
 from robotd.runs import EstimateArrays
 
@@ -34,12 +35,10 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
         "--out", "-o", metavar="OUT", help="CSV or .parquet to write (default FILE.replay.csv)"
     )
     parser.add_argument("--robot", "-r", metavar="NAME", help="the robot (default: the only one)")
-    parser.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override a recorded config key, e.g. filter.measurement_noise=0.2 (repeatable)",
+    add_config_args(
+        parser,
+        config_file=False,
+        set_help="override a recorded config key, e.g. filter.measurement_noise=0.2 (repeatable)",
     )
     parser.add_argument(
         "--config", metavar="YAML", help="use this config instead of the recorded one"

@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple, TextIO
 
+from robotd.cli import add_config_args
 from robotd.errors import InputError
 
 DEFAULT_RUNNER = "robotd.sim.virtual:run_virtual"
@@ -349,14 +350,7 @@ def configure(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--resume", action="store_true", help="keep runs already in OUT, do the rest")
-    p.add_argument("--config", default=None, help="robot config YAML (default: built-in)")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="dotted.key=value config override (repeatable)",
-    )
+    add_config_args(p)
     p.add_argument("--no-analyze", action="store_true", help="only run and write the runs")
     p.add_argument("--no-figures", action="store_true", help="analysis without figures")
     p.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)  # module:function
