@@ -24,6 +24,10 @@ motors:
 control:
   rate_hz: 10
   setpoint_rad_s: 6.54        # 200 counts per 0.1 s, 21.6 cm/s forward
+  kp: 0.02                    # PI gains, tuned on the simulated robot (docs/gpio.md)
+  ki: 0.45
+  feedforward: 0.081          # duty per rad/s of set point
+  realtime_priority: 10       # SCHED_FIFO for the daemon's threads; 0 = ordinary scheduling
 
 filter:
   kind: ukf
