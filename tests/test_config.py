@@ -223,3 +223,14 @@ def test_every_key_is_documented() -> None:
         if f"`{key}`" not in doc and not (section and f"`.{leaf}`" in doc and section in doc):
             missing.append(key)
     assert not missing, f"docs/config.md does not describe: {missing}"
+
+
+@pytest.mark.parametrize("command", ["run", "sim"])
+def test_daemon_refuses_a_bad_config_like_check_config(tmp_path: Path, command: str) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("geometry:\n  wheel_radius_m: -0.033\nzenoh:\n  connect: [tcp/1.2.3.4]\n")
+    checked = run_cli("check-config", str(bad))
+    res = run_cli(command, "--config", str(bad))
+    assert res.returncode == 2
+    assert res.stderr == checked.stderr  # the same lines, and nothing started
+    assert "running at" not in res.stderr and "Traceback" not in res.stderr + res.stdout
