@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from robotd import config
+from robotd.errors import InputError
 from robotd.runs import load_npz, save_npz
 from robotd.sim.faults import Fault
 from robotd.sim.roads import ROADS
@@ -197,3 +198,9 @@ def test_run_record_round_trips_through_npz(tmp_path) -> None:  # type: ignore[n
     assert np.array_equal(back.truth, r.truth) and np.array_equal(back.pose, r.pose)
     assert back.meta["road"] == "grid" and back.meta["seed"] == 2 and back.meta["source"] == "sim"
     assert back.config["sim"]["substeps"] == CFG.sim.substeps
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_duration_that_is_not_finite_and_positive_is_an_input_error(bad: float) -> None:
+    with pytest.raises(InputError, match="duration_s must be a finite number > 0"):
+        run_virtual(CFG, road="normal", seed=0, duration_s=bad)

@@ -309,3 +309,15 @@ def test_ctrl_c_keeps_finished_runs_and_resume_finishes(tmp_path: Path) -> None:
     assert cj["status"] == "done" and cj["skipped_existing"] == len(kept)
     assert len(list(out.glob("runs/sand/*.npz"))) == 40
     assert json.loads((out / "summary.json").read_text())["roads"]["sand"]["runs"] == 40
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "0", "-2"])
+def test_cli_refuses_a_duration_that_is_not_finite_and_positive(
+    tmp_path: Path, bad: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "c"
+    rc = cli_main(["campaign", "--runs", "1", "--duration", bad, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--duration must be a finite number > 0" in err
+    assert not out.exists()
+

@@ -12,6 +12,7 @@ arguments give the same arrays bit for bit.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -53,8 +54,8 @@ def run_virtual(
     get_road(road_name)
     seed_v = int(seed if seed is not None else cfg.sim.seed)
     dur = float(duration_s if duration_s is not None else cfg.sim.duration_s)
-    if not dur > 0:
-        raise InputError(f"duration_s must be > 0, got {duration_s!r}")
+    if not (math.isfinite(dur) and dur > 0):
+        raise InputError(f"duration_s must be a finite number > 0, got {duration_s!r}")
     if open_loop_duty is not None and not -1.0 <= open_loop_duty <= 1.0:
         raise InputError(f"open_loop_duty must be in [-1, 1], got {open_loop_duty!r}")
     period = cfg.period_s

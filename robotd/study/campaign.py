@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import multiprocessing as mp
 import os
 import platform
@@ -230,8 +231,8 @@ def run_campaign(
 
     if runs < 1:
         raise InputError(f"--runs must be >= 1, got {runs}")
-    if duration_s <= 0:
-        raise InputError(f"--duration must be > 0 s, got {duration_s}")
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise InputError(f"--duration must be a finite number > 0 s, got {duration_s}")
     bad = [r for r in roads if r not in config_mod.ROADS]
     if bad or not roads:
         raise InputError(
