@@ -321,3 +321,21 @@ def test_cli_refuses_a_duration_that_is_not_finite_and_positive(
     assert rc == 2 and "--duration must be a finite number > 0" in err
     assert not out.exists()
 
+
+def test_resume_refuses_another_duration_or_config(tmp_path: Path) -> None:
+    kw: dict[str, Any] = dict(
+        roads=["sand"], runs=2, seed=1, out=tmp_path, jobs=1, runner=fake_run,
+        analyze=False, progress=False,
+    )  # fmt: skip
+    campaign.run_campaign(config.load(), duration_s=1.0, **kw)
+    (tmp_path / "runs" / "sand" / "sand-0001.npz").unlink()
+    with pytest.raises(InputError, match="different --duration"):
+        campaign.run_campaign(config.load(), duration_s=2.0, resume=True, **kw)
+    other = config.load(overrides=["filter.process_noise=0.01"])
+    with pytest.raises(InputError, match=r"different config \(--config/--set\)"):
+        campaign.run_campaign(other, duration_s=1.0, resume=True, **kw)
+    assert not (tmp_path / "runs" / "sand" / "sand-0001.npz").exists()  # nothing was run
+    rec = campaign.run_campaign(config.load(), duration_s=1.0, resume=True, **kw)
+    assert (
+        rec["skipped_existing"] == 1 and load_npz(tmp_path / "runs/sand/sand-0001.npz").steps == 10
+    )

@@ -203,6 +203,34 @@ def _already_done(path: Path, seed: int) -> bool:
     return bool(header.get("meta", {}).get("seed") == seed)
 
 
+def _check_resume(
+    record_path: Path, cfg_dict: dict[str, Any], duration_s: float, spec: str
+) -> None:
+    """Refuse to resume a campaign whose finished runs were made another way.
+
+    A kept run is identified by its seed only, so a different duration, config or runner
+    would mix two kinds of runs in one campaign (and campaign.json would describe neither).
+    """
+    try:
+        old = json.loads(record_path.read_text(encoding="utf-8"))
+        old_args = old["args"]
+        wanted = {
+            "--duration": (old_args["duration_s"], duration_s),
+            "config (--config/--set)": (old["config"], json.loads(json.dumps(cfg_dict))),
+            "--runner": (old_args["runner"], spec),
+        }
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise InputError(
+            f"{record_path}: cannot resume, not a readable campaign record ({e})"
+        ) from None
+    changed = [name for name, (was, now) in wanted.items() if was != now]
+    if changed:
+        raise InputError(
+            f"{record_path.parent}: --resume with a different {', '.join(changed)} than the "
+            "campaign there; use the same options or a new --out"
+        )
+
+
 def run_campaign(
     cfg: Any,
     *,
@@ -247,6 +275,8 @@ def run_campaign(
         raise InputError(f"{outp} already holds a campaign; pass --resume or a new --out")
     outp.mkdir(parents=True, exist_ok=True)
     cfg_dict = config_mod.to_dict(cfg)
+    if resume and record_path.exists():
+        _check_resume(record_path, cfg_dict, float(duration_s), spec)
     jobs = max(1, int(jobs or os.cpu_count() or 1))
 
     tasks: list[Task] = []
