@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,18 +16,13 @@ from typing import Any
 
 import pytest
 import zenoh
+from netutil import free_port, wait_until
 
 from robotd import config, messages
 from robotd.laptop.mcapio import read_recording, to_run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 WHEELS = ["FL", "FR", "RR", "RL"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def zconf(listen: list[str] = (), connect: list[str] = ()) -> zenoh.Config:  # type: ignore[assignment]
@@ -214,23 +208,15 @@ def test_watch_sees_a_robot_go_and_come_back() -> None:
 
         t = threading.Thread(target=read, daemon=True)
         t.start()
-        _wait(lambda: events == ["online"], 10)
+        wait_until(lambda: events == ["online"], 10)
         r.stop()
-        _wait(lambda: events == ["online", "offline"], 10)
+        wait_until(lambda: events == ["online", "offline"], 10)
         r.start()
-        _wait(lambda: events == ["online", "offline", "online"], 15)
+        wait_until(lambda: events == ["online", "offline", "online"], 15)
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
         r.stop()
-
-
-def _wait(cond: Any, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            pytest.fail("timed out waiting")
-        time.sleep(0.05)
 
 
 def test_record_until_sigterm_then_sigkill(robot: FakeRobot, tmp_path: Path) -> None:
@@ -249,7 +235,7 @@ def test_record_until_sigterm_then_sigkill(robot: FakeRobot, tmp_path: Path) -> 
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, cwd=ROOT,
     )  # fmt: skip
     try:
-        _wait(lambda: killed.exists() and killed.stat().st_size > 4000, 20)
+        wait_until(lambda: killed.exists() and killed.stat().st_size > 4000, 20)
         time.sleep(1.5)
         seq_at_kill = robot.seq
         os.kill(proc.pid, signal.SIGKILL)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -16,17 +15,12 @@ from typing import Any
 
 import pytest
 from mcap.reader import make_reader
+from netutil import free_port, wait_until
 
 from robotd.laptop.mcapio import read_recording, to_run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Sim:
@@ -171,22 +165,14 @@ def test_watch_sees_a_restart(tmp_path: Path) -> None:
 
     threading.Thread(target=read, daemon=True).start()
     try:
-        _wait(lambda: events[:1] == ["online"] and len(seqs) >= 3, 30)
+        wait_until(lambda: events[:1] == ["online"] and len(seqs) >= 3, 30)
         s.stop()
-        _wait(lambda: events[-1:] == ["offline"], 15)
+        wait_until(lambda: events[-1:] == ["offline"], 15)
         n_before = len(seqs)
         s.start()
-        _wait(lambda: events[-1:] == ["online"] and len(seqs) > n_before + 3, 30)
+        wait_until(lambda: events[-1:] == ["online"] and len(seqs) > n_before + 3, 30)
         assert seqs[n_before] < seqs[n_before - 1]  # a new daemon: seq started over
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=10)
         s.stop()
-
-
-def _wait(cond: Any, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            pytest.fail("timed out waiting")
-        time.sleep(0.05)
