@@ -88,6 +88,8 @@ def load_npz(path: str | Path) -> RunRecord:
             if "header" not in files:
                 raise InputError(f"{p}: not a robotd run file (no header)")
             header = json.loads(bytes(z["header"]).decode())
+            if not isinstance(header, dict):
+                raise InputError(f"{p}: not a robotd run file (its header is not a JSON object)")
             if header.get("format") != FORMAT:
                 raise InputError(f"{p}: unsupported run format {header.get('format')!r}")
             arrays = {k: z[k] for k in _ARRAYS}
@@ -104,11 +106,44 @@ def load_npz(path: str | Path) -> RunRecord:
         raise InputError(f"{p}: no such file") from None
     except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as e:
         raise InputError(f"{p}: not a readable robotd run file ({e})") from None
-    return RunRecord(
+    run = RunRecord(
         **arrays,
         estimates=estimates,
         truth=truth,
         pose=pose,
-        config=header.get("config", {}),
-        meta=header.get("meta", {}),
+        config=header.get("config") or {},
+        meta=header.get("meta") or {},
     )
+    if not isinstance(run.config, dict) or not isinstance(run.meta, dict):
+        raise InputError(f"{p}: not a robotd run file (config/meta in its header are not objects)")
+    _check_shapes(run, p)
+    return run
+
+
+def _check_shapes(run: RunRecord, p: Path) -> None:
+    """InputError naming the first array whose shape does not fit ``steps`` and the wheels."""
+    if run.t_s.ndim != 1:
+        raise InputError(f"{p}: array t_s has shape {run.t_s.shape}, expected (steps,)")
+    steps, n = run.steps, len(run.wheels)
+    want: dict[str, tuple[np.ndarray | None, tuple[int, ...]]] = {
+        "t_s": (run.t_s, (steps,)),
+        "dt_s": (run.dt_s, (steps,)),
+        "speeds": (run.speeds, (steps, n)),
+        "counts": (run.counts, (steps, n)),
+        "setpoint": (run.setpoint, (steps, n)),
+        "duty": (run.duty, (steps, n)),
+        "raw": (run.raw, (steps, 3)),
+        "truth": (run.truth, (steps, 3)),
+        "pose": (run.pose, (steps, 3)),
+    }
+    for kind, est in run.estimates.items():
+        want[f"est.{kind}.mean"] = (est.mean, (steps, 3))
+        want[f"est.{kind}.cov"] = (est.cov, (steps, 3, 3))
+        want[f"est.{kind}.nis"] = (est.nis, (steps,))
+        want[f"est.{kind}.loglik"] = (est.loglik, (steps,))
+    for name, (a, shape) in want.items():
+        if a is not None and a.shape != shape:
+            raise InputError(
+                f"{p}: array {name} has shape {a.shape}, expected {shape} "
+                f"({steps} steps, {n} wheels)"
+            )
