@@ -95,6 +95,7 @@ class Daemon:
         self.stats = LoopStats()
         self.counters = Counters()
         self._stop = threading.Event()
+        self._signal: str | None = None  # set by `on_signal`, acted on by the main thread
         self._stop_reason = "exit"
         self.exit_code = 0
         self._errors: list[str] = []
@@ -128,13 +129,31 @@ class Daemon:
         self._log_fn(text)
 
     def request_stop(self, reason: str, exit_code: int = 0) -> None:
-        """Stop the daemon (any thread, signal handler too): motors are zeroed at once."""
+        """Stop the daemon (any thread, not a signal handler): motors are zeroed at once."""
         if not self._stop.is_set():
             self._stop_reason = reason
             self.exit_code = max(self.exit_code, exit_code)
         if self.motors is not None:
             self.motors.stop()
         self._stop.set()
+
+    def on_signal(self, signum: int, _frame: FrameType | None = None) -> None:
+        """SIGTERM/SIGINT handler: only records the signal; the main thread stops within 50 ms.
+
+        A handler runs between two bytecodes of the main thread, which may hold the stop
+        event's or the motors' lock at that instant (a second signal arriving while the
+        first is handled does): taking either here would deadlock, so it takes none.
+        """
+        if self._signal is None:  # the first signal names the stop
+            self._signal = signal.Signals(signum).name
+
+    def _take_signal(self) -> bool:
+        """In the main thread: turn a recorded signal into `request_stop`; True if there was one."""
+        name = self._signal
+        if name is None:
+            return False
+        self.request_stop(name)
+        return True
 
     def _fail(self, where: str, exc: BaseException) -> None:
         """An exception in a loop: zero the motors, record it, stop with a non-zero exit."""
@@ -494,6 +513,7 @@ class Daemon:
             if self.start_trial:
                 d = self.trial_duration_s or self.cfg.sim.duration_s
                 self._commands.put(messages.TrialCommand(d, self.cfg.control.setpoint_rad_s))
+            self._take_signal()  # a signal during set-up: the threads stop at once
             for name, target in (
                 ("publisher", self._publisher_loop),
                 ("estimator", self._estimator_loop),
@@ -524,7 +544,7 @@ class Daemon:
         stall_s = max(1.0, 5 * self.cfg.period_s)
         last_key: Any = None
         last_pub = 0.0
-        while not self._stop.wait(0.05):
+        while not self._take_signal() and not self._stop.wait(0.05):
             now = time.monotonic()
             key = self.state()
             if key != last_key or now - last_pub >= 1.0:
@@ -684,11 +704,8 @@ def main(args: argparse.Namespace) -> int:
             cfg, listen=listen, connect=connect, debug=bool(getattr(args, "debug", False))
         )
 
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        daemon.request_stop(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, daemon.on_signal)
+    signal.signal(signal.SIGINT, daemon.on_signal)
     try:
         return daemon.run()
     finally:

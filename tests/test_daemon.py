@@ -234,6 +234,20 @@ def test_sigterm_mid_trial_zeroes_motors_and_exits_0(tmp_path: Path) -> None:
     assert "Traceback" not in d.text()
 
 
+def test_repeated_signals_still_exit_0(tmp_path: Path) -> None:
+    """`timeout`, Ctrl-C pressed twice: signals back to back (the handler once deadlocked)."""
+    with robot_and_probe(tmp_path, "sigs", ["--duration", "60"]) as (d, probe):
+        probe.wait(lambda: any(any(w["duty"]) for w in probe.of("wheels")), 20, "motors running")
+        for sig in (signal.SIGTERM, signal.SIGTERM, signal.SIGINT) * 5:
+            d.proc.send_signal(sig)
+        code = d.wait(10)
+        time.sleep(0.3)
+        wheels = probe.of("wheels")
+    assert code == 0, d.text()
+    assert all(v == 0 for v in wheels[-1]["duty"])
+    assert "Traceback" not in d.text()
+
+
 def test_twist_timeout_and_rejected_commands(tmp_path: Path) -> None:
     args = ["--idle", "--set", "commands.twist.enabled=true"]
     with robot_and_probe(tmp_path, "twist", args) as (d, probe):

@@ -6,6 +6,7 @@ a real Zenoh session on 127.0.0.1; the failure is injected into one real compone
 
 from __future__ import annotations
 
+import signal
 import socket
 import threading
 import time
@@ -114,3 +115,31 @@ def test_exception_in_a_loop_zeroes_motors_and_exits_1(
     states = [s["state"] for s in statuses]
     assert states[-2:] == ["fault", "stopped"], states
     assert any("RuntimeError: injected" in f for f in statuses[-1]["faults"])
+
+
+def test_signal_handler_takes_no_lock_the_main_thread_may_hold() -> None:
+    """A signal lands while the main thread holds the stop event's or the motors' lock
+    (e.g. a second SIGTERM while the first is handled): the handler must not deadlock."""
+    from robotd.pins import make_mock_factory
+
+    cfg = config.load(None, ["robot.name=sig", "hardware.pin_factory=mock"])
+    d = Daemon(cfg, pin_factory=make_mock_factory(), log=lambda s: None)
+    d._build_hardware()
+    try:
+
+        def handle_while_locked() -> None:
+            with d._stop._cond, d.motors._lock:  # type: ignore[attr-defined]
+                d.on_signal(signal.SIGTERM)
+                d.on_signal(signal.SIGINT)
+
+        t = threading.Thread(target=handle_while_locked, daemon=True)
+        t.start()
+        t.join(2.0)
+        assert not t.is_alive(), "the signal handler deadlocked"
+        assert not d._stop.is_set()  # acted on by the main thread, not the handler
+        assert d._take_signal() and d._stop.is_set()
+        assert d.status_payload() and d._stop_reason == "SIGTERM"  # the first signal
+    finally:
+        d.motors.close()
+        for e in d._encoders:
+            e.close()
