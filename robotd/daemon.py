@@ -35,7 +35,7 @@ from typing import Any
 
 from robotd import messages
 from robotd.config import Config
-from robotd.errors import RobotdError
+from robotd.errors import ConfigError, RobotdError
 from robotd.sdnotify import Notifier
 from robotd.timing import DeadlineScheduler, LoopStats, set_realtime_priority
 
@@ -508,11 +508,11 @@ class Daemon:
         """Run until stopped; returns the exit code (0 on SIGTERM/SIGINT or a finished sim)."""
         threads: list[threading.Thread] = []
         try:
+            trial = self._start_trial_command()
             self._build_hardware()
             self._build_transport()
-            if self.start_trial:
-                d = self.trial_duration_s or self.cfg.sim.duration_s
-                self._commands.put(messages.TrialCommand(d, self.cfg.control.setpoint_rad_s))
+            if trial is not None:
+                self._commands.put(trial)
             self._take_signal()  # a signal during set-up: the threads stop at once
             for name, target in (
                 ("publisher", self._publisher_loop),
@@ -539,6 +539,21 @@ class Daemon:
         finally:
             self._shutdown(threads)
         return self.exit_code
+
+    def _start_trial_command(self) -> messages.TrialCommand | None:
+        """The trial ``start_trial`` asks for, or ConfigError when the trial limits refuse it
+        (else the loop would reject it and an ``exit_after_trial`` sim would idle forever)."""
+        if not self.start_trial:
+            return None
+        d = self.trial_duration_s or self.cfg.sim.duration_s
+        limit = self.cfg.commands.max_trial_duration_s
+        if not 0 < d <= limit:
+            raise ConfigError(
+                [
+                    f"sim.duration_s: {d:g} s is outside (0, commands.max_trial_duration_s = {limit:g}]"
+                ]
+            )
+        return messages.TrialCommand(d, self.cfg.control.setpoint_rad_s)
 
     def _supervise(self, threads: list[threading.Thread]) -> None:
         stall_s = max(1.0, 5 * self.cfg.period_s)

@@ -324,6 +324,18 @@ def test_bad_override_is_reported_and_nothing_starts(tmp_path: Path) -> None:
     assert "Traceback" not in text
 
 
+def test_sim_duration_over_the_trial_limit_is_refused(tmp_path: Path) -> None:
+    """The start trial must pass the trial limits; it was rejected and the sim idled forever."""
+    d = DaemonProc(["sim", "--duration", "700"], tmp_path / "log")
+    try:
+        assert d.wait(20) == 2
+    finally:
+        d.kill()
+    text = d.text()
+    assert "sim.duration_s" in text and "commands.max_trial_duration_s" in text, text
+    assert "running at" not in text and "Traceback" not in text
+
+
 # --------------------------------------------------------------------------------------
 # security: user/password + access control (docs/security.md)
 # --------------------------------------------------------------------------------------
