@@ -254,15 +254,20 @@ class Daemon:
             self.log(f"rejected {e}", key="cmd-rejected")
             return None
         if isinstance(cmd, messages.StopCommand):
-            self.core.stop(cmd.reason)  # motors zeroed now, from this thread
-        elif not cmds.enabled:
+            # Queue first, then zero the motors now from this thread: a trial or twist the
+            # control thread applies after this stop then still finds the stop queued
+            # behind it in the same drain, instead of running for a period.
+            self._commands.put(cmd)
+            self.core.stop(cmd.reason)
+            return cmd
+        if not cmds.enabled:
             self.counters.rejected += 1
             self.log(
                 f"rejected cmd/{cmd.kind}: commands.enabled is false (see docs/security.md)",
                 key="cmd-disabled",
             )
             return None
-        elif isinstance(cmd, messages.TwistCommand) and not cmds.twist.enabled:
+        if isinstance(cmd, messages.TwistCommand) and not cmds.twist.enabled:
             self.counters.rejected += 1
             self.log("rejected cmd/twist: commands.twist.enabled is false", key="twist-disabled")
             return None

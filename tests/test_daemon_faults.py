@@ -143,3 +143,50 @@ def test_signal_handler_takes_no_lock_the_main_thread_may_hold() -> None:
         d.motors.close()
         for e in d._encoders:
             e.close()
+
+
+def test_stop_during_the_command_drain_is_not_undone_by_an_earlier_trial() -> None:
+    """A cmd/stop whose callback runs while the control thread applies an earlier trial:
+    the stop must win in the very next tick, not one period later."""
+    import queue
+
+    from robotd.pins import make_mock_factory
+
+    cfg = config.load(None, ["robot.name=race", "commands.enabled=true"])
+    d = Daemon(cfg, pin_factory=make_mock_factory(), log=lambda s: None)
+    d._build_hardware()
+    at_gate, release = threading.Event(), threading.Event()
+
+    class Gate(queue.SimpleQueue[Any]):
+        """Holds the stop callback inside its `put` (as a preempted callback thread)."""
+
+        def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
+            if isinstance(item, messages.StopCommand):
+                at_gate.set()
+                release.wait(2.0)
+            super().put(item, block, timeout)
+
+    d._commands = Gate()
+    key = f"robotd/{d.name}/cmd/"
+    try:
+        assert d.submit(key + "trial", b'{"duration_s": 5}') is not None
+        orig = d.core.start_trial
+        stopper = threading.Thread(target=d.submit, args=(key + "stop", b"{}"), daemon=True)
+
+        def start_trial(*a: Any, **k: Any) -> None:  # the stop arrives during the drain
+            stopper.start()
+            assert at_gate.wait(2.0)
+            orig(*a, **k)
+
+        d.core.start_trial = start_trial  # type: ignore[method-assign]
+        d._apply_commands(0.0)
+        release.set()
+        stopper.join(2.0)
+        s = d.core.tick(0.1)
+        assert s.mode == "stopped" and not any(s.duty), (s.mode, s.duty)
+        assert d.motors.duties == (0.0,) * 4
+    finally:
+        release.set()
+        d.motors.close()
+        for e in d._encoders:
+            e.close()
