@@ -91,6 +91,7 @@ class Daemon:
         self.notifier = notifier if notifier is not None else Notifier()
         self._log_fn = log or (lambda s: print(f"robotd[{self.name}]: {s}", file=sys.stderr))
         self._pin_factory = pin_factory
+        self._own_factory = False  # made here, so closed here
         self.debug = debug
         self.stats = LoopStats()
         self.counters = Counters()
@@ -181,6 +182,7 @@ class Daemon:
             from robotd.pins import make_pin_factory
 
             self._pin_factory = make_pin_factory(self.cfg.hardware)
+            self._own_factory = True
         factory = self._pin_factory
         self.motors = MotorSet.from_config(self.cfg, pin_factory=factory)
         self.motors.stop()
@@ -604,6 +606,11 @@ class Daemon:
         if self.motors is not None:
             self.motors.stop()
             self.motors.close()
+        if self._own_factory:
+            try:
+                self._pin_factory.close()
+            except Exception as e:
+                self.log(f"pin factory close failed: {e}")
         if self.session is not None:
             self.session.close()
         self.notifier.close()

@@ -190,3 +190,23 @@ def test_stop_during_the_command_drain_is_not_undone_by_an_earlier_trial() -> No
         d.motors.close()
         for e in d._encoders:
             e.close()
+
+
+def test_a_pin_factory_the_daemon_opened_is_closed_on_the_way_out() -> None:
+    """The daemon closes the factory it made (pigpio: its pigpiod connection), not a given one."""
+    from robotd.pins import make_mock_factory
+
+    cfg = config.load(None, ["robot.name=fac", "hardware.pin_factory=mock"])
+    own = Daemon(cfg, log=lambda s: None)
+    own._build_hardware()
+    factory = own._pin_factory
+    assert factory.pins  # the motor and encoder pins
+    own._shutdown([])
+    assert not factory.pins, "the daemon's own pin factory was left open"
+
+    given = make_mock_factory()
+    d = Daemon(cfg, pin_factory=given, log=lambda s: None)
+    d._build_hardware()
+    d._shutdown([])
+    assert given.pins  # the caller's factory is the caller's to close
+    given.close()
