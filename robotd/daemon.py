@@ -521,6 +521,7 @@ class Daemon:
             if trial is not None:
                 self._commands.put(trial)
             self._take_signal()  # a signal during set-up: the threads stop at once
+            self._last_tick_mono = time.monotonic()  # stall supervision counts from here
             for name, target in (
                 ("publisher", self._publisher_loop),
                 ("estimator", self._estimator_loop),

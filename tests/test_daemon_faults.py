@@ -210,3 +210,28 @@ def test_a_pin_factory_the_daemon_opened_is_closed_on_the_way_out() -> None:
     d._shutdown([])
     assert given.pins  # the caller's factory is the caller's to close
     given.close()
+
+
+def test_slow_set_up_is_not_taken_for_a_stalled_control_loop() -> None:
+    """Set-up longer than the stall limit (pigpio probe, a Zenoh client connecting), then a
+    first period that takes a while: the supervisor must time the loop from its start."""
+    d, robot = make("slowsetup")
+    time.sleep(1.2)  # stands in for a slow set-up: longer than the 1 s stall limit
+    orig = robot.advance_to
+    first = [True]
+
+    def advance_to(t: float) -> Any:
+        if first[0]:
+            first[0] = False
+            time.sleep(0.3)  # a first period slower than the supervisor's 50 ms poll
+        return orig(t)
+
+    robot.advance_to = advance_to  # type: ignore[method-assign]
+    result: list[int] = []
+    t = threading.Thread(target=lambda: result.append(d.run()), daemon=True)
+    t.start()
+    time.sleep(1.0)
+    d.request_stop("test")
+    t.join(10)
+    assert not t.is_alive()
+    assert result == [0], d._errors
