@@ -13,7 +13,6 @@ the error changes sign.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 from robotd.config import ControlConfig
@@ -95,23 +94,3 @@ class WheelController:
     def reset(self) -> None:
         """Forget the integral (on stop, fault or a new command)."""
         self.state = PIState()
-
-
-def controllers(gains: PIGains, n: int) -> list[WheelController]:
-    """`n` independent wheel controllers with the same gains."""
-    return [WheelController(gains) for _ in range(n)]
-
-
-def step_all(
-    ctrls: Sequence[WheelController],
-    setpoints: Sequence[float],
-    measured: Sequence[float],
-    dt_s: float,
-    freeze: Sequence[bool] | None = None,
-) -> list[float]:
-    """Duties for every wheel."""
-    fz = freeze if freeze is not None else [False] * len(ctrls)
-    return [
-        c.step(float(s), float(m), dt_s, freeze=bool(f))
-        for c, s, m, f in zip(ctrls, setpoints, measured, fz, strict=True)
-    ]

@@ -27,7 +27,6 @@ they take a short lock and never wait for a tick. `stop` zeroes the motors at on
 
 from __future__ import annotations
 
-import importlib
 import math
 import threading
 import time
@@ -40,6 +39,7 @@ import numpy as np
 
 from robotd.control import PIGains, WheelController
 from robotd.errors import InputError
+from robotd.kinematics import Kinematics
 from robotd.sampling import WheelReading
 
 MODES = ("idle", "trial", "twist", "stopped")
@@ -89,27 +89,8 @@ class WheelSample:
 
 
 def wheel_matrix(geometry: Any) -> np.ndarray:
-    """H (n x 3): wheel speeds in rad/s = H @ [vx, vy, wz] (body frame, no slip).
-
-    Uses `robotd.kinematics.Kinematics` when present; otherwise fixed standard wheels
-    at y = +b (left) / -b (right): speed = (vx - y * wz) / r.
-    """
-    n = len(geometry.wheels)
-    try:
-        kin = importlib.import_module("robotd.kinematics")
-    except ImportError:
-        pass
-    else:
-        H = np.asarray(kin.Kinematics.from_geometry(geometry).H, dtype=float)
-        if H.shape == (n, 3):
-            return H
-    b = geometry.track_m / 2.0
-    r = geometry.wheel_radius_m
-    rows = []
-    for w in geometry.wheels:
-        y = +b if str(w).upper().endswith("L") else -b
-        rows.append([1.0 / r, 0.0, -y / r])
-    return np.array(rows, dtype=float)
+    """H (n x 3): wheel speeds in rad/s = H @ [vx, vy, wz] (body frame, no slip; eq. 17)."""
+    return np.array(Kinematics.from_geometry(geometry).H, dtype=float)
 
 
 def _frozen(values: Sequence[float] | np.ndarray) -> np.ndarray:
