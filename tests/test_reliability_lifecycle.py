@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import configparser
 import itertools
-import json
 import os
 import signal
 import socket
@@ -26,7 +25,7 @@ from typing import Any
 import pytest
 from test_daemon import Probe, free_port, peer_config
 
-from robotd import config, messages
+from robotd import config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -298,5 +297,4 @@ def test_sigterm_latency_to_duty_zero(tmp_path: Path) -> None:
         f"exit after {1e3 * (t_exit - t_sig):.0f} ms"
     )
     assert zero["stamp"] - t_sig <= period + 0.05
-    assert json.dumps(wheels[-1])  # the last sample decoded
-    assert messages.key(robot, "wheels")
+    assert not any(wheels[-1]["duty"])  # and nothing moved the motors after it
