@@ -134,9 +134,22 @@ class Daemon:
         if not self._stop.is_set():
             self._stop_reason = reason
             self.exit_code = max(self.exit_code, exit_code)
-        if self.motors is not None:
-            self.motors.stop()
+        self._zero_motors()
         self._stop.set()
+
+    def _zero_motors(self) -> None:
+        """``motors.stop()`` that never raises: a failure (pins gone, pigpiod dead) is recorded
+        as a fault, makes the exit code 1 and is logged; the caller's stop path goes on."""
+        if self.motors is None:
+            return
+        try:
+            self.motors.stop()
+        except Exception as e:
+            text = f"motors: stop failed: {type(e).__name__}: {e}"
+            if text not in self._errors:
+                self._errors.append(text)
+            self.exit_code = max(self.exit_code, 1)
+            self.log(f"{text} (ExecStopPost=robotd stop-motors drives the pins low)", key="zero")
 
     def on_signal(self, signum: int, _frame: FrameType | None = None) -> None:
         """SIGTERM/SIGINT handler: only records the signal; the main thread stops within 50 ms.
@@ -158,9 +171,7 @@ class Daemon:
 
     def _fail(self, where: str, exc: BaseException) -> None:
         """An exception in a loop: zero the motors, record it, stop with a non-zero exit."""
-        if self.motors is not None:
-            with contextlib.suppress(Exception):  # already failing; the finally retries
-                self.motors.stop()
+        self._zero_motors()
         text = f"{where}: {type(exc).__name__}: {exc}"
         self._errors.append(text)
         self.log(f"error in {text}; motors zeroed")
@@ -338,7 +349,7 @@ class Daemon:
         except Exception as e:
             self._fail("control loop", e)
         finally:
-            self.motors.stop()
+            self._zero_motors()
             self._final_sample(seq)
 
     def _final_sample(self, seq: int) -> None:
@@ -352,7 +363,7 @@ class Daemon:
         except Exception as e:
             self.log(f"final sample not published: {type(e).__name__}: {e}")
         finally:
-            self.motors.stop()
+            self._zero_motors()
             self._put_sentinel(self._samples)
 
     def _hand_off(self, item: Any) -> None:
@@ -580,13 +591,11 @@ class Daemon:
                     self._fail(t.name, RuntimeError("thread ended"))
 
     def _shutdown(self, threads: list[threading.Thread]) -> None:
-        if self.motors is not None:
-            self.motors.stop()
+        self._zero_motors()
         self._stop.set()
         for t in reversed(threads):  # control, estimator, publisher
             t.join(timeout=1.0)
-        if self.motors is not None:
-            self.motors.stop()
+        self._zero_motors()
         self.notifier.stopping()
         if self.session is not None:
             try:
@@ -604,9 +613,10 @@ class Daemon:
         for obj in (*self._keepalive, *self._encoders):
             with contextlib.suppress(Exception):  # best effort on the way out
                 (getattr(obj, "undeclare", None) or obj.close)()
+        self._zero_motors()
         if self.motors is not None:
-            self.motors.stop()
-            self.motors.close()
+            with contextlib.suppress(Exception):  # a stop failure is recorded above
+                self.motors.close()
         if self._own_factory:
             try:
                 self._pin_factory.close()

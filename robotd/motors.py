@@ -237,15 +237,16 @@ class MotorSet:
             raise errors[0]
 
     def close(self) -> None:
-        """Stop and release the pins (idempotent)."""
-        self.stop()
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-            for mo in self._motors:
-                with contextlib.suppress(Exception):
-                    mo.close()
+        """Stop and release the pins (idempotent); the pins are released even if the stop fails."""
+        try:
+            self.stop()
+        finally:
+            with self._lock:
+                if not self._closed:
+                    self._closed = True
+                    for mo in self._motors:
+                        with contextlib.suppress(Exception):
+                            mo.close()
 
     def __enter__(self) -> MotorSet:
         return self

@@ -235,3 +235,33 @@ def test_slow_set_up_is_not_taken_for_a_stalled_control_loop() -> None:
     t.join(10)
     assert not t.is_alive()
     assert result == [0], d._errors
+
+
+def test_motor_pins_that_fail_mid_run_end_the_daemon_cleanly(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every pin write fails (pigpiod gone): no thread dies with a traceback, the stop is
+    still requested, the daemon exits 1 with the failure in its faults, the pins released."""
+    d, robot = make("pinsgone")
+    died: list[str] = []
+    monkeypatch.setattr(
+        threading, "excepthook", lambda a: died.append(f"{a.thread}: {a.exc_value}")
+    )
+    result: list[int] = []
+    t = threading.Thread(target=lambda: result.append(d.run()), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 10
+    while not any(robot.duties()) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert any(robot.duties()), "motors never ran"
+
+    def gone(_duty: float) -> None:
+        raise OSError("pigpio: connection lost")
+
+    for mo in d.motors._motors:
+        monkeypatch.setattr(mo, "drive", gone)
+    t.join(10)
+    assert not t.is_alive(), "the daemon did not exit"
+    assert died == [] and result == [1], (died, result, d._errors)
+    assert any("stop failed" in e and "connection lost" in e for e in d._errors), d._errors
+    assert d.motors._closed
