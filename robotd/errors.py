@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
+from typing import IO
 
 
 class RobotdError(Exception):
@@ -31,3 +33,19 @@ class HardwareError(RobotdError):
     """The GPIO backend could not be opened (missing library, daemon not running)."""
 
     exit_code = 3
+
+
+def open_input(path: str | Path, *, expected: str) -> IO[bytes]:
+    """Open a file a user named for reading (binary); InputError says why it cannot be.
+
+    `expected` names what the file should be, e.g. ``"an MCAP recording"``.
+    """
+    p = Path(path)
+    try:
+        return p.open("rb")
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a directory, expected {expected}") from None
+    except OSError as e:
+        raise InputError(f"{p}: cannot read: {e}") from None

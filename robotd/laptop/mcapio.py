@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from robotd.errors import InputError
+from robotd.errors import InputError, open_input
 
 FORMAT = "robotd.recording/1"
 PROFILE = "robotd"
@@ -295,14 +295,7 @@ class Recording:
 
 
 def _open_for_reading(path: Path) -> IO[bytes]:
-    try:
-        fh = path.open("rb")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, expected an MCAP recording") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read: {e}") from None
+    fh = open_input(path, expected="an MCAP recording")
     head = fh.read(len(MCAP_MAGIC))
     if not head:
         fh.close()

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from robotd.errors import InputError
+from robotd.errors import InputError, open_input
 
 _COLOURS = {"none": "0.55", "kf": "tab:red", "ukf": "tab:green"}
 _NAMES = {"none": "no filter", "kf": "Kalman filter", "ukf": "unscented Kalman filter"}
@@ -54,16 +54,8 @@ def load_run(path: str | Path, robot: str | None = None) -> Any:
     from robotd.laptop.mcapio import MCAP_MAGIC, read_recording, to_run_record
 
     p = Path(path)
-    head = b""
-    try:
-        with p.open("rb") as fh:
-            head = fh.read(8)
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a directory, expected a recording") from None
-    except OSError as e:
-        raise InputError(f"{p}: cannot read: {e}") from None
+    with open_input(p, expected="a recording") as fh:
+        head = fh.read(8)
     if head.startswith(b"PK") or p.suffix == ".npz":
         return runs.load_npz(p)
     if head == MCAP_MAGIC or p.suffix == ".mcap":
