@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,16 +22,11 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from netutil import free_port, wait_for
 
 from robotd import config, messages
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def peer_config(
@@ -86,13 +80,7 @@ class Probe:
             return [(t, m) for t, key, m in self.msgs if key == k]
 
     def wait(self, pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            v = pred()
-            if v:
-                return v
-            time.sleep(0.02)
-        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        return wait_for(pred, timeout_s, what)
 
     def put(self, leaf: str, payload: bytes) -> None:
         self.session.put(messages.key(self.robot, *leaf.split("/")), payload)

@@ -7,22 +7,16 @@ a real Zenoh session on 127.0.0.1; the failure is injected into one real compone
 from __future__ import annotations
 
 import signal
-import socket
 import threading
 import time
 from typing import Any
 
 import pytest
+from netutil import free_port
 
 from robotd import config, messages
 from robotd.daemon import Daemon
 from robotd.sim.backend import SimFactory, SimulatedRobot
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def make(name: str) -> tuple[Daemon, SimulatedRobot]:

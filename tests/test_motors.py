@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -14,6 +13,7 @@ from typing import Any
 
 import pytest
 from gpiozero.pins.mock import MockFactory, MockPWMPin
+from netutil import free_port
 
 from robotd import config
 from robotd.errors import ConfigError, HardwareError
@@ -29,12 +29,6 @@ def pin_duty(cfg: Any, factory: Any, wheel: str) -> float:
     if cfg.motors.driver == "pwm2":
         return float(a.state) - float(b.state)
     return (1.0 if not a.state else -1.0) * float(b.state)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_pwm2_values_on_mock_pins(mock_factory: Any) -> None:

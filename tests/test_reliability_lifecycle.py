@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from netutil import wait_for
 from test_daemon import Probe, free_port, peer_config
 
 from robotd import config
@@ -81,16 +82,6 @@ def spawn(args: list[str], log: Path, notify: Notify | None = None) -> subproces
         stdout=log.open("wb"),
         stderr=subprocess.STDOUT,
     )
-
-
-def wait_for(pred: Any, timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def test_sigstop_1s_latches_overrun_and_the_watchdog_gap_is_measured(tmp_path: Path) -> None:

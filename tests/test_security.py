@@ -23,6 +23,7 @@ from typing import Any
 
 import pytest
 import zenoh
+from netutil import free_port, wait_for
 
 from robotd import messages
 
@@ -34,14 +35,6 @@ USERS = {
     "viewer": "view-secret",
     "guest": "guest-secret",
 }
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def openssl(*args: str, cwd: Path) -> None:
@@ -143,16 +136,6 @@ class Peer:
 
     def close(self) -> None:
         self.session.close()
-
-
-def wait_for(pred: Any, timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def test_tls_auth_acl_refuse_strangers_and_let_the_operator_in(

@@ -11,15 +11,10 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from netutil import free_port
 
 from robotd import config, messages, transport
 from robotd.errors import ConfigError
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def zcfg(**over: object) -> config.ZenohConfig:
