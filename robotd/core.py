@@ -50,6 +50,20 @@ ILLEGAL_WINDOW_S = 1.0
 _EPS_S = 1e-9
 
 
+def _held(
+    since: list[float | None], i: int, bad: bool, now_s: float, dt_s: float, timeout_s: float
+) -> bool:
+    """Whether condition `bad` of wheel `i` has lasted `timeout_s`, counted from the start
+    of the first bad period; `since[i]` keeps that start (None while the condition is off)."""
+    if not bad:
+        since[i] = None
+        return False
+    start = since[i]
+    if start is None:
+        start = since[i] = now_s - dt_s
+    return now_s - start >= timeout_s - _EPS_S
+
+
 class Sampler(Protocol):
     def sample(self, now_s: float) -> WheelReading: ...
 
@@ -307,24 +321,16 @@ class ControlCore:
             d = self._last_duty[i]
             dc = deltas[i]
             driving = abs(d) > safety.stall_duty
-            if driving and dc == 0:
-                since = self._stall_since[i]
-                if since is None:
-                    since = self._stall_since[i] = now_s - dt_s
-                if now_s - since >= safety.stall_timeout_s - _EPS_S:
-                    new_faults.append(f"stall:{w}")
-            else:
-                self._stall_since[i] = None
-            if driving and dc * d < 0:
-                freeze[i] = True
-            if driving and dc * d < 0 and self._reversed_size(d, reading.speeds_rad_s[i]):
-                since = self._mismatch_since[i]
-                if since is None:
-                    since = self._mismatch_since[i] = now_s - dt_s
-                if now_s - since >= safety.sign_mismatch_timeout_s - _EPS_S:
-                    new_faults.append(f"reversed:{w}")
-            else:
-                self._mismatch_since[i] = None
+            stalled = driving and dc == 0
+            if _held(self._stall_since, i, stalled, now_s, dt_s, safety.stall_timeout_s):
+                new_faults.append(f"stall:{w}")
+            wrong_sign = driving and dc * d < 0
+            freeze[i] = wrong_sign  # no integration against a wrong-sign speed
+            reversed_ = wrong_sign and self._reversed_size(d, reading.speeds_rad_s[i])
+            if _held(
+                self._mismatch_since, i, reversed_, now_s, dt_s, safety.sign_mismatch_timeout_s
+            ):
+                new_faults.append(f"reversed:{w}")
 
         # 2. mode transitions and setpoints
         next_mode = mode
