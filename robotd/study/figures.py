@@ -30,6 +30,18 @@ UNITS = {"vx": "m/s", "vy": "m/s", "wz": "rad/s"}
 COMPONENTS = ("vx", "vy", "wz")
 
 
+def _road_grid(n_roads: int) -> tuple[Any, np.ndarray]:
+    """A figure with one panel per road, three to a row; panels beyond `n_roads` hidden."""
+    n = max(1, n_roads)
+    cols = min(n, 3)
+    rows = (n + cols - 1) // cols
+    fig = _figure(4.2 * cols, 3.2 * rows)
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for ax in axes[n_roads:]:
+        ax.set_visible(False)
+    return fig, axes
+
+
 def _figure(w: float, h: float) -> Any:
     try:
         from matplotlib.figure import Figure
@@ -273,11 +285,7 @@ def sigma_points(run: RunRecord, path: Path, road: str, steps: Sequence[int] = (
 def loglik(roads: dict[str, RoadAnalysis], path: Path) -> Path:
     """Per-step log-likelihood of KF and UKF per road, mean and 10-90% over runs (Fig. 20)."""
     items = [ra for ra in roads.values() if ra.loglik_mean]
-    n = max(1, len(items))
-    cols = min(n, 3)
-    rows = (n + cols - 1) // cols
-    fig = _figure(4.2 * cols, 3.2 * rows)
-    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    fig, axes = _road_grid(len(items))
     for ax, ra in zip(axes, items, strict=False):
         t = ra.t_s if ra.t_s is not None else np.arange(len(next(iter(ra.loglik_mean.values()))))
         for k, m in sorted(ra.loglik_mean.items(), key=lambda kv: kv[0] != "ukf"):
@@ -292,8 +300,6 @@ def loglik(roads: dict[str, RoadAnalysis], path: Path) -> Path:
         ax.set_ylabel("log-likelihood per step")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    for ax in axes[len(items) :]:
-        ax.set_visible(False)
     fig.suptitle("Log-likelihood of each measurement, KF vs UKF (band: 10-90% of runs)")
     return _save(fig, path)
 
@@ -304,11 +310,7 @@ def nees_time(roads: dict[str, RoadAnalysis], path: Path) -> Path:
 
     stats = scipy_stats()
     items = [ra for ra in roads.values() if ra.nees_mean]
-    n = max(1, len(items))
-    cols = min(n, 3)
-    rows = (n + cols - 1) // cols
-    fig = _figure(4.2 * cols, 3.2 * rows)
-    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    fig, axes = _road_grid(len(items))
     for ax, ra in zip(axes, items, strict=False):
         N = ra.summary["with_truth"]
         lo = stats.chi2.ppf(0.025, 2 * N) / N
@@ -329,8 +331,6 @@ def nees_time(roads: dict[str, RoadAnalysis], path: Path) -> Path:
         ax.set_ylabel("mean NEES (vx, wz)")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-    for ax in axes[len(items) :]:
-        ax.set_visible(False)
     fig.suptitle("Is the covariance honest? Mean NEES over runs (above the band: overconfident)")
     return _save(fig, path)
 
