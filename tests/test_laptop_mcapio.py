@@ -259,3 +259,20 @@ def test_sigkilled_writer_leaves_a_readable_file(tmp_path: Path) -> None:
     seqs = [m.data["seq"] for m in rec.messages("rover", "wheels")]
     assert seqs == list(range(len(seqs)))
     assert len(seqs) >= written + 1 - 50  # 50 Hz: at most the last second is missing
+
+
+def test_a_cut_inside_the_closing_magic_is_not_complete(tmp_path: Path) -> None:
+    p = tmp_path / "a.mcap"
+    rec = McapRecorder(p, label="ice", flush_interval_s=0.0)
+    rec.add_config("rover", {"robot": {"name": "rover"}})
+    for s in range(5):
+        rec.write("robotd/rover/wheels", wheels_msg(s))
+    rec.close()
+    data = p.read_bytes()
+    assert read_recording(p).complete
+    for k in range(1, 9):  # the footer is whole, the trailing magic is not
+        q = tmp_path / "cut.mcap"
+        q.write_bytes(data[:-k])
+        r = read_recording(q)
+        assert not r.complete, k
+        assert len(r.messages("rover", "wheels")) == 5

@@ -359,7 +359,12 @@ def read_recording(path: str | Path) -> Recording:
             elif isinstance(record, Metadata):
                 _take_metadata(rec, record.name, dict(record.metadata))
             elif isinstance(record, Footer):
-                rec.complete = True
+                # complete only with the closing magic too: a cut inside it leaves the footer
+                fh.seek(-len(MCAP_MAGIC), 2)
+                rec.complete = fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+                if not rec.complete:
+                    rec.truncated = "the closing MCAP magic is cut"
+                break
     finally:
         fh.close()
     if not saw_header:
