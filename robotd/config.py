@@ -286,16 +286,32 @@ class SkidSteerConfig:
     #:   wz: yaw_floor_rad_s + (traction_yaw_gain_m_s dD + traction_yaw_gain_sq_m_s dD^2
     #:       + monitor_yaw_gain m) / (chi * track)
     #: Defaults fitted on simulated seeds 5000-5019 (docs/findings.md), never the reported ones.
-    slip_floor_m_s: float = field(default=3e-5, metadata=_check(non_negative))
-    traction_gain_m_s: float = field(default=0.0075, metadata=_check(non_negative))
-    traction_gain_sq_m_s: float = field(default=0.21, metadata=_check(non_negative))
-    monitor_gain: float = field(default=0.068, metadata=_check(non_negative))
-    yaw_floor_rad_s: float = field(default=2.9e-4, metadata=_check(non_negative))
-    traction_yaw_gain_m_s: float = field(default=0.038, metadata=_check(non_negative))
-    traction_yaw_gain_sq_m_s: float = field(default=3.6, metadata=_check(non_negative))
-    monitor_yaw_gain: float = field(default=1.75, metadata=_check(non_negative))
+    slip_floor_m_s: float = field(default=3.8e-5, metadata=_check(non_negative))
+    traction_gain_m_s: float = field(default=0.015, metadata=_check(non_negative))
+    traction_gain_sq_m_s: float = field(default=0.085, metadata=_check(non_negative))
+    monitor_gain: float = field(default=0.064, metadata=_check(non_negative))
+    yaw_floor_rad_s: float = field(default=8.1e-5, metadata=_check(non_negative))
+    traction_yaw_gain_m_s: float = field(default=0.042, metadata=_check(non_negative))
+    traction_yaw_gain_sq_m_s: float = field(default=0.026, metadata=_check(non_negative))
+    monitor_yaw_gain: float = field(default=1.4, metadata=_check(non_negative))
     #: Slip monitor: flag a side when |front - rear rim speed| exceeds this many sigmas.
     slip_threshold_sigma: float = field(default=5.0, metadata=_check(positive))
+    #: Mean correction from the traction demand (docs/filters.md, "The mean"). With d_i
+    #: the signed demand of wheel i in its direction of rotation (duty - feedforward * w)
+    #: and P the smallest d_i over the last ``soft_demand_periods`` periods (every wheel
+    #: has had to push that long: soft ground or a load), every rim speed is taken
+    #: ``soft_slip_m_s`` * clip((P - soft_demand_onset) / soft_demand_width, 0, 1) faster
+    #: than its ground. The side whose demand exceeds the other's by dD beyond
+    #: ``side_demand_deadband`` is taken as held back: its ground faster than its wheels
+    #: by ``side_slip_gain_m_s`` (|dD| - deadband) / 2, the other side's slower by as much.
+    #: 0 gains = no correction. Gains fitted on simulated seeds 5000-5019 (``robotd
+    #: fit-budget``), never the reported ones; onset, width and periods chosen before it.
+    soft_slip_m_s: float = field(default=0.078, metadata=_check(non_negative))
+    soft_demand_onset: float = field(default=0.1, metadata=_check(non_negative))
+    soft_demand_width: float = field(default=0.1, metadata=_check(positive))
+    soft_demand_periods: int = field(default=3, metadata=_check(positive))
+    side_slip_gain_m_s: float = field(default=0.15, metadata=_check(non_negative))
+    side_demand_deadband: float = field(default=0.3, metadata=_check(non_negative))
 
 
 @dataclass(frozen=True)

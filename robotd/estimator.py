@@ -104,6 +104,8 @@ class Estimator:
         #: the slip monitor's reading of the last step
         self.slip: SlipReading = _NO_SLIP
         self._duty: np.ndarray | None = None
+        if m["skid"] is not None:
+            m["skid"].reset()
         hx = _linear_hx(m["H"])  # eq. 17 for one state (3,) or all sigma points
 
         def fx(x: np.ndarray, dt: float) -> np.ndarray:
@@ -152,10 +154,11 @@ class Estimator:
         g = None
         if self.gyro_var is not None and gyro_rad_s is not None and math.isfinite(gyro_rad_s):
             g = float(gyro_rad_s)
-        z, slip = sk.observe(speeds_rad_s, dt_s, g)
+        speeds = np.asarray(speeds_rad_s, dtype=float)
+        z, slip = sk.observe(speeds, dt_s, g, self._duty)
         self.slip = slip
         R = sk.R(dt_s, slip)
-        budget = sk.budget(sk.traction_demand(self._duty, z[:-1]), slip)
+        budget = sk.budget(sk.traction_demand(self._duty, speeds), slip)
         self._duty = None if duty is None else np.asarray(duty, dtype=float)
         H = None
         if g is not None and self.gyro_var is not None:

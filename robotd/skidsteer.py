@@ -18,6 +18,12 @@ differs, each for a reason a user can check on their robot:
   motor needs at the measured speed, ``duty - control.feedforward * w``: the torque the
   ground must take) and the slip monitor's side magnitudes. The gains are fitted on
   seeds the study does not report (docs/findings.md).
+- **A mean correction from the traction demand** (`SkidSteerModel.correction`): when
+  every wheel has had to push well beyond its free-running need for a few periods (soft
+  ground, a load), the rim speeds are taken a calibrated amount faster than the ground;
+  when one side needs much more than the other, that side is taken as held back (a wheel
+  climbing out of a hole) and its ground as faster than its wheels. Both gains are fitted
+  on seeds the study does not report; 0 turns them off.
 
 Start-up: x0 = 0 with P0 = ``filter.initial_covariance``; the first update with the
 precise wheel speeds sets the state (no lag), and Q sized for accelerations keeps it
@@ -27,6 +33,7 @@ following them.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,6 +87,13 @@ class SkidSteerModel:
         # wz per unit of (right - left) rim speed difference under chi: 1 / (chi * track)
         half_track = float(np.mean(np.abs(y[self._left | self._right]))) if np.any(y) else 1.0
         self._wz_per_m_s = 1.0 / (2.0 * self.chi * half_track)
+        self._r = np.array([w.r_m for w in self.kin.wheels])
+        #: the smallest signed demand of each of the last soft_demand_periods periods
+        self._demand_min: deque[float] = deque(maxlen=ss.soft_demand_periods)
+
+    def reset(self) -> None:
+        """Forget the demand history (a new run starts)."""
+        self._demand_min.clear()
 
     def wheel_variance(self, dt_s: float) -> float:
         """Variance (rad/s)^2 of one wheel speed over dt_s: quantisation + wheel noise."""
@@ -105,6 +119,55 @@ class SkidSteerModel:
         w = np.asarray(speeds_rad_s, dtype=float)
         out = np.abs(d - self.feedforward * w)
         return np.where(np.isfinite(out), out, 0.0)
+
+    def _sense(self, duty: np.ndarray, speeds_rad_s: np.ndarray) -> np.ndarray:
+        """Per wheel: +1 or -1, the direction its motor drives (the duty's sign; the
+        speed's while the duty is 0)."""
+        d = np.nan_to_num(np.asarray(duty, dtype=float))
+        w = np.nan_to_num(np.asarray(speeds_rad_s, dtype=float))
+        return np.where(d != 0, np.sign(d), np.where(w < 0, -1.0, 1.0))
+
+    def signed_demand(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
+        """Per wheel: duty - feedforward * w in the direction the motor drives, nan where
+        unknown. Positive: the ground takes torque from the wheel; negative: the ground
+        drives the wheel."""
+        if duty is None:
+            return np.full(self.n, np.nan)
+        d = np.asarray(duty, dtype=float)
+        w = np.asarray(speeds_rad_s, dtype=float)
+        out = (d - self.feedforward * w) * self._sense(d, w)
+        return np.where(np.isfinite(out), out, np.nan)
+
+    def correction(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
+        """Per wheel (m/s, rim-speed sign): the ground speed minus the rim speed this
+        period as the traction demand predicts it; `observe` adds it to the rim speeds.
+
+        Call once per period, in order: it keeps the smallest demand of each of the last
+        ``soft_demand_periods`` periods. `duty`: the duty applied during the period
+        (None: unknown, no correction).
+        """
+        ss = self.settings
+        w = np.asarray(speeds_rad_s, dtype=float)
+        d = self.signed_demand(duty, w)
+        known = bool(np.all(np.isfinite(d))) and bool(np.all(np.isfinite(w)))
+        self._demand_min.append(float(np.min(d)) if known else -math.inf)
+        out = np.zeros(self.n)
+        if not known or duty is None:
+            return out
+        if ss.soft_slip_m_s > 0 and len(self._demand_min) == self._demand_min.maxlen:
+            p = min(self._demand_min)
+            ramp = min(1.0, max(0.0, (p - ss.soft_demand_onset) / ss.soft_demand_width))
+            # the same for every wheel (slip shared by all four moves vx, not wz), and
+            # never more than the wheels' mean rim speed (the ground does not run backwards)
+            rim = float(np.mean(w * self._sense(duty, w) * self._r))
+            out -= min(ss.soft_slip_m_s * ramp, max(0.0, rim))
+        if ss.side_slip_gain_m_s > 0 and self._left.any() and self._right.any():
+            dD = float(np.mean(d[self._left]) - np.mean(d[self._right]))
+            held = math.copysign(max(0.0, abs(dD) - ss.side_demand_deadband), dD)
+            half = 0.5 * ss.side_slip_gain_m_s * held
+            out[self._left] += half
+            out[self._right] -= half
+        return out * self._sense(duty, w)
 
     def budget(self, demand: np.ndarray, slip: SlipReading) -> Budget:
         """The error budget (one sigma) from the traction demand and the slip monitor."""
@@ -140,13 +203,22 @@ class SkidSteerModel:
         )
 
     def observe(
-        self, speeds_rad_s: np.ndarray, dt_s: float, gyro_rad_s: float | None = None
+        self,
+        speeds_rad_s: np.ndarray,
+        dt_s: float,
+        gyro_rad_s: float | None = None,
+        duty: np.ndarray | None = None,
     ) -> tuple[np.ndarray, SlipReading]:
         """The measurement vector [wheels..., 0] and this period's slip reading (with a
-        gyro reading the monitor can name single wheels)."""
-        z = np.asarray(speeds_rad_s, dtype=float)
-        slip = self.monitor.update(z, dt_s, gyro_rad_s)
-        return np.append(z, 0.0), slip
+        gyro reading the monitor can name single wheels).
+
+        `duty`: the duty applied during the period; the wheel speeds in z are then
+        corrected by `correction` (its m/s over each wheel's radius). The slip monitor
+        sees the measured speeds.
+        """
+        w = np.asarray(speeds_rad_s, dtype=float)
+        slip = self.monitor.update(w, dt_s, gyro_rad_s)
+        return np.append(w + self.correction(duty, w) / self._r, 0.0), slip
 
     def with_gyro(
         self, z: np.ndarray, R: np.ndarray, gyro_rad_s: float, gyro_var: float, budget: Budget

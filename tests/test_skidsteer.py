@@ -95,3 +95,92 @@ def test_slip_is_reported_per_step_in_replay() -> None:
     assert flags[:, 0].tolist() == [False, False, True, False, False]
     assert not flags[:, 1].any()
     assert mags[2, 0] == pytest.approx(0.033 * (9.0 - 6.54))
+
+
+# --- the mean correction from the traction demand (docs/filters.md, "The mean") ---
+
+NO_MEAN = [*SKID, "filter.skid_steer.soft_slip_m_s=0", "filter.skid_steer.side_slip_gain_m_s=0"]
+
+
+def _rims(sk: SkidSteerModel, duty: np.ndarray, speeds: np.ndarray, steps: int) -> np.ndarray:
+    """The corrected rim speeds (m/s) of `steps` identical periods."""
+    sk.reset()
+    for _ in range(steps):
+        z, _ = sk.observe(speeds, 0.1, None, duty)
+    return np.asarray(z[:-1] * sk._r)
+
+
+def test_shared_slip_is_taken_off_only_after_every_wheel_pushed_for_three_periods() -> None:
+    cfg = load(overrides=[*SKID, "filter.skid_steer.side_slip_gain_m_s=0"])
+    ss = cfg.filter.skid_steer
+    sk = SkidSteerModel(cfg)
+    w = np.full(4, 6.0)
+    rim = 6.0 * 0.033
+    heavy = np.full(4, 0.081 * 6.0 + ss.soft_demand_onset + ss.soft_demand_width)  # full ramp
+    # two periods of demand are not enough (a start-up), the third is
+    np.testing.assert_allclose(_rims(sk, heavy, w, 2), rim)
+    np.testing.assert_allclose(_rims(sk, heavy, w, 3), rim - ss.soft_slip_m_s)
+    # one wheel free-running: not every wheel pushes, no correction
+    one_free = heavy.copy()
+    one_free[2] = 0.081 * 6.0
+    np.testing.assert_allclose(_rims(sk, one_free, w, 5), rim)
+    # halfway up the ramp: half the slip; unknown duty: nothing
+    half = np.full(4, 0.081 * 6.0 + ss.soft_demand_onset + ss.soft_demand_width / 2)
+    np.testing.assert_allclose(_rims(sk, half, w, 3), rim - ss.soft_slip_m_s / 2)
+    sk.reset()
+    z, _ = sk.observe(w, 0.1, None, None)
+    np.testing.assert_array_equal(z[:-1], w)
+    # driving backwards: the same slip, towards zero speed; never past a standstill
+    np.testing.assert_allclose(_rims(sk, -heavy, -w, 3), -(rim - ss.soft_slip_m_s))
+    slow = np.full(4, 0.5)
+    np.testing.assert_allclose(_rims(sk, np.full(4, 0.9), slow, 3), 0.0, atol=1e-15)
+
+
+def test_the_side_that_needs_more_torque_is_taken_as_held_back() -> None:
+    cfg = load(overrides=[*SKID, "filter.skid_steer.soft_slip_m_s=0"])
+    ss = cfg.filter.skid_steer
+    sk = SkidSteerModel(cfg)
+    w = np.full(4, 6.0)
+    free = 0.081 * 6.0
+    # FL (left) climbs out of a hole: the left side needs 0.55 more than the right
+    duty = np.array([free + 0.7, free - 0.05, free - 0.05, free + 0.3])  # FL, FR, RR, RL
+    rims = _rims(sk, duty, w, 1)
+    dD = 0.5 - (-0.05)
+    half = 0.5 * ss.side_slip_gain_m_s * (dD - ss.side_demand_deadband)
+    np.testing.assert_allclose(rims, 0.198 + np.array([half, -half, -half, half]))
+    # so the estimate turns less to the left than the raw wheels say (wz > 0 is left)
+    wz = np.linalg.pinv(sk.H_wheels[:, [0, 2]])[1] @ (rims / sk._r)
+    assert wz < 0 and wz == pytest.approx(-2 * half * sk._wz_per_m_s)
+    # inside the deadband nothing moves
+    small = np.array([free + 0.1, free, free, free + 0.1])
+    np.testing.assert_allclose(_rims(sk, small, w, 1), 0.198)
+
+
+def test_the_mean_correction_leaves_the_normal_road_alone_and_fixes_sand_and_grid() -> None:
+    # a small real campaign: 2 runs a road on seeds nothing is fitted or reported on
+    on, off = load(overrides=SKID), load(overrides=NO_MEAN)
+    rmse: dict[str, dict[str, np.ndarray]] = {}
+    for road in ("normal", "sand", "grid"):
+        for name, cfg in (("on", on), ("off", off)):
+            err = []
+            for seed in (9101, 9102):
+                run = run_virtual(cfg, road=road, seed=seed, duration_s=4.0)
+                assert run.truth is not None
+                err.append(run.estimates["kf"].mean - run.truth)
+            rmse.setdefault(road, {})[name] = np.sqrt(np.mean(np.concatenate(err) ** 2, axis=0))
+    # normal: every wheel runs free, the correction is exactly zero
+    np.testing.assert_array_equal(rmse["normal"]["on"], rmse["normal"]["off"])
+    assert rmse["sand"]["off"][0] > 0.06 and rmse["sand"]["on"][0] < 0.5 * rmse["sand"]["off"][0]
+    assert rmse["grid"]["on"][2] < 0.8 * rmse["grid"]["off"][2]
+    assert rmse["grid"]["on"][0] <= rmse["grid"]["off"][0] + 1e-4
+
+
+def test_the_paper_model_ignores_the_mean_correction() -> None:
+    speeds = np.tile([6.0, 6.1, 6.1, 6.0], (10, 1))
+    duty = np.full((10, 4), 0.95)
+    a = replay(load(), speeds, np.full(10, 0.1), duty)["kf"]
+    b = replay(
+        load(overrides=["filter.skid_steer.soft_slip_m_s=0"]), speeds, np.full(10, 0.1), duty
+    )
+    np.testing.assert_array_equal(a.mean, b["kf"].mean)
+    np.testing.assert_array_equal(a.cov, b["kf"].cov)
