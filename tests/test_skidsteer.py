@@ -99,6 +99,7 @@ def test_slip_is_reported_per_step_in_replay() -> None:
 
 # --- the mean correction from the traction demand (docs/filters.md, "The mean") ---
 
+SOFT = ["filter.skid_steer.soft_slip_m_s=0.078"]  # the fitted value (off by default)
 NO_MEAN = [*SKID, "filter.skid_steer.soft_slip_m_s=0", "filter.skid_steer.side_slip_gain_m_s=0"]
 
 
@@ -111,7 +112,7 @@ def _rims(sk: SkidSteerModel, duty: np.ndarray, speeds: np.ndarray, steps: int) 
 
 
 def test_shared_slip_is_taken_off_only_after_every_wheel_pushed_for_three_periods() -> None:
-    cfg = load(overrides=[*SKID, "filter.skid_steer.side_slip_gain_m_s=0"])
+    cfg = load(overrides=[*SKID, *SOFT, "filter.skid_steer.side_slip_gain_m_s=0"])
     ss = cfg.filter.skid_steer
     sk = SkidSteerModel(cfg)
     w = np.full(4, 6.0)
@@ -158,7 +159,7 @@ def test_the_side_that_needs_more_torque_is_taken_as_held_back() -> None:
 
 def test_the_mean_correction_leaves_the_normal_road_alone_and_fixes_sand_and_grid() -> None:
     # a small real campaign: 2 runs a road on seeds nothing is fitted or reported on
-    on, off = load(overrides=SKID), load(overrides=NO_MEAN)
+    on, off = load(overrides=[*SKID, *SOFT]), load(overrides=NO_MEAN)
     rmse: dict[str, dict[str, np.ndarray]] = {}
     for road in ("normal", "sand", "grid"):
         for name, cfg in (("on", on), ("off", off)):
