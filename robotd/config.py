@@ -296,6 +296,14 @@ class SkidSteerConfig:
     monitor_yaw_gain: float = field(default=1.75, metadata=_check(non_negative))
     #: Slip monitor: flag a side when |front - rear rim speed| exceeds this many sigmas.
     slip_threshold_sigma: float = field(default=5.0, metadata=_check(positive))
+    #: Slip monitor's wheel naming from the traction demand (duty - control.feedforward * w
+    #: per wheel, duty units; robotd/slip.py). Without a gyro: a flagged side whose wheels
+    #: demand more than the other side's by over this has both wheels named.
+    slip_pair_demand: float = field(default=0.4, metadata=_check(non_negative))
+    #: With a gyro: while no wheel's |traction demand| reaches this (low grip), wheels are
+    #: tested against the median of the four instead of the others' consensus. 0: never.
+    #: Both fitted on campaign seed 77 (docs/findings.md, section 5b).
+    slip_low_grip_demand: float = field(default=0.2, metadata=_check(non_negative))
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,20 @@ What it cannot see (by construction, not tuning):
   one pair, the one whose first wheel fits worse;
 - a body rotation the wheels do not make (ice: the robot yaws while its wheels agree).
   Only a yaw-rate sensor sees that.
+
+**Traction demand** (`traction_demand`, ``update(..., demand=)``): per wheel the duty
+applied over the period minus what the free-running motor needs at the measured speed
+(``duty - control.feedforward * w``, signed, in duty units): the torque the ground takes.
+Two uses, each off unless its threshold is set (``filter.skid_steer.slip_pair_demand``,
+``slip_low_grip_demand``; fitted on development seeds, docs/findings.md section 5b):
+
+- without a gyro, a flagged side whose wheels demand more than the other side's by over
+  ``pair_demand`` is held back as a whole (a wheel in a grid hole climbing its edge while
+  its partner pushes the robot round it): both its wheels are named, not just one;
+- with a gyro, when no wheel demands more than ``low_grip_demand`` in size the ground
+  grips little, every wheel can slip and the slip shared by all four is likely: each wheel
+  is tested against the median of the four wheels' forward speeds (`median_test`) instead
+  of against the consensus of the others (`isolate`), which assumes few wheels slip.
 """
 
 from __future__ import annotations
@@ -72,6 +86,18 @@ class SlipReading:
         return float(m.max()) if m.size else 0.0
 
 
+def traction_demand(
+    duty: np.ndarray | None, speeds_rad_s: np.ndarray, feedforward: float
+) -> np.ndarray | None:
+    """Per wheel, the duty applied over the period beyond the free-running need at the
+    measured speed: ``duty - feedforward * w`` (signed, duty units; `feedforward` in duty
+    per rad/s, ``control.feedforward``). None when the duty is unknown or not finite."""
+    if duty is None:
+        return None
+    d = np.asarray(duty, dtype=float) - float(feedforward) * np.asarray(speeds_rad_s, dtype=float)
+    return d if d.shape == np.shape(speeds_rad_s) and np.all(np.isfinite(d)) else None
+
+
 def quantisation_variance(counts_per_rev: int, dt_s: float) -> float:
     """Variance (rad/s)^2 of a speed from two quantised count readings dt_s apart.
 
@@ -98,10 +124,18 @@ class SlipMonitor:
         wheel_noise_rad_s: float = 0.0,
         H: np.ndarray | None = None,
         gyro_variance: Callable[[float], float] | None = None,
+        pair_demand: float | None = None,
+        low_grip_demand: float | None = None,
     ) -> None:
         #: (rad/s)^2 of one gyro reading over dt (`robotd.gyro.GyroParams.variance`);
         #: None: the gyro row is taken as exact next to the wheels
         self.gyro_variance = gyro_variance
+        #: traction demand (duty units) by which a flagged side's wheels must exceed the
+        #: others' to be named together (no gyro); None: off
+        self.pair_demand = None if pair_demand is None else float(pair_demand)
+        #: with a gyro: below this largest |traction demand| the median test replaces
+        #: the isolation; None: off
+        self.low_grip_demand = None if low_grip_demand is None else float(low_grip_demand)
         self.n = kin.n
         self.r_m = np.array([w.r_m for w in kin.wheels])
         self.counts_per_rev = int(counts_per_rev)
@@ -124,10 +158,17 @@ class SlipMonitor:
             self._null.append(basis if basis.shape[1] else None)
 
     def update(
-        self, speeds_rad_s: np.ndarray, dt_s: float, wz_rad_s: float | None = None
+        self,
+        speeds_rad_s: np.ndarray,
+        dt_s: float,
+        wz_rad_s: float | None = None,
+        *,
+        demand: np.ndarray | None = None,
     ) -> SlipReading:
         """The slip reading for one period's wheel speeds (rad/s) over dt_s seconds; a
-        measured yaw rate `wz_rad_s` (a gyro) lets it name single wheels."""
+        measured yaw rate `wz_rad_s` (a gyro) lets it name single wheels, and the
+        period's traction demand (`traction_demand`, (n,)) which of them (module
+        docstring). The side flags and magnitudes depend on the speeds and dt alone."""
         z = np.asarray(speeds_rad_s, dtype=float)
         mags = np.full(2, np.nan)
         sig = np.full(2, np.nan)
@@ -137,6 +178,9 @@ class SlipMonitor:
             return SlipReading(mags, sig, flags, wflags)
         var = quantisation_variance(self.counts_per_rev, dt_s) + self.wheel_noise_rad_s**2
         med = float(np.median(z * self.r_m))
+        dem = None if demand is None else np.asarray(demand, dtype=float)
+        if dem is not None and (dem.shape != (self.n,) or not np.all(np.isfinite(dem))):
+            dem = None
         gyro = wz_rad_s is not None and math.isfinite(wz_rad_s)
         for s, (idx, basis) in enumerate(zip(self.side_wheels, self._null, strict=True)):
             if basis is None:
@@ -151,11 +195,43 @@ class SlipMonitor:
                 if not gyro:
                     dev = np.abs(z[idx] * self.r_m[idx] - med)
                     wflags[idx[int(np.argmax(dev))]] = True
+                    if self._held_back(idx, dem):
+                        wflags[idx] = True
         if gyro:
             g_var = self.gyro_variance(dt_s) if self.gyro_variance is not None else 0.0
-            wflags, dev = self.isolate(z, float(wz_rad_s), var, g_var)  # type: ignore[arg-type]
+            low_grip = (
+                dem is not None
+                and self.low_grip_demand is not None
+                and float(np.max(np.abs(dem))) < self.low_grip_demand
+            )
+            test = self.median_test if low_grip else self.isolate
+            wflags, dev = test(z, float(wz_rad_s), var, g_var)  # type: ignore[arg-type]
             return SlipReading(mags, sig, flags, wflags, dev)
         return SlipReading(mags, sig, flags, wflags)
+
+    def _held_back(self, idx: np.ndarray, demand: np.ndarray | None) -> bool:
+        """Whether side `idx` demands more than the other wheels by over `pair_demand`."""
+        if demand is None or self.pair_demand is None or idx.size == self.n:
+            return False
+        others = np.setdiff1d(np.arange(self.n), idx)
+        return float(np.mean(demand[idx]) - np.mean(demand[others])) > self.pair_demand
+
+    def median_test(
+        self, z: np.ndarray, wz_rad_s: float, wheel_var: float, gyro_var: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """With a gyro on low-grip ground: (flags (n,) bool, |v_i - median(v)| (n,), m/s).
+
+        Each wheel's forward speed given the gyro, v_i = (z_i - H_i,wz wz) / H_i,vx
+        (m/s), against the median of the n; named beyond `threshold_sigma` times that
+        speed's no-slip sigma (the wheel's variance `wheel_var` and the gyro's
+        `gyro_var`, (rad/s)^2, through the same row). Unlike `isolate` it names every
+        wheel off the middle, so slip on both sides at once (a yaw slide) is named whole.
+        """
+        hv, hw = self._H[:, 0], self._H[:, 2]
+        v = (z - hw * wz_rad_s) / hv
+        dev = np.abs(v - np.median(v))
+        sd = np.sqrt(wheel_var + hw * hw * gyro_var) / np.abs(hv)
+        return np.asarray(dev > self.threshold_sigma * sd), dev
 
     def isolate(
         self, z: np.ndarray, wz_rad_s: float, wheel_var: float, gyro_var: float

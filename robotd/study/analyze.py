@@ -30,7 +30,7 @@ import numpy as np
 from robotd import odometry
 from robotd.errors import InputError, RobotdError, file_problem
 from robotd.runs import RunRecord, complete_steps, load_npz
-from robotd.slip import SlipMonitor
+from robotd.slip import SlipMonitor, traction_demand
 from robotd.study.stats import (
     OBSERVABLE,
     SLIP_LABEL_M_S,
@@ -178,7 +178,7 @@ def _slip_stats(s: dict[str, Any], runs: list[RunRecord]) -> None:
     use = [r for r in runs if "wheel_slip_true" in r.sim_truth and r.slip_flags is not None]
     if not use:
         return
-    side_l, wheel_l, side_f, wheel_f, med_l, mod_l = [], [], [], [], [], []
+    side_l, wheel_l, side_f, wheel_f, med_l, mod_l, plain_f = [], [], [], [], [], [], []
     for r in use:
         mon = _monitor(r)
         sl, wl = slip_labels(r.sim_truth["wheel_slip_true"], mon.side_wheels)
@@ -190,7 +190,16 @@ def _slip_stats(s: dict[str, Any], runs: list[RunRecord]) -> None:
         mod_l.append(model_labels(r.sim_truth["wheel_slip_true"], r.truth, y, _chi(r))[0])  # type: ignore[arg-type]
         side_f.append(np.asarray(r.slip_flags, dtype=bool))
         gy = r.gyro if r.gyro is not None else np.full(r.steps, np.nan)
+        dem = _demands(r)
         wheel_f.append(
+            np.array(
+                [
+                    mon.update(z, float(d), float(g), demand=q).wheel_flags
+                    for z, d, g, q in zip(r.speeds, r.dt_s, gy, dem, strict=True)
+                ]
+            )
+        )
+        plain_f.append(
             np.array(
                 [
                     mon.update(z, float(d), float(g)).wheel_flags
@@ -200,21 +209,40 @@ def _slip_stats(s: dict[str, Any], runs: list[RunRecord]) -> None:
         )
     sl_, wl_ = np.concatenate(side_l), np.concatenate(wheel_l)
     sf, wf = np.concatenate(side_f), np.concatenate(wheel_f)
+    ml_ = np.concatenate(mod_l)
     s["slip"] = {
         "label_m_s": SLIP_LABEL_M_S,
         "side": detection_scores(sf, sl_),
         # wheel flags against the slip the skid-steer model does not expect at the true
         # motion (stats.model_labels; any number of wheels): the goals' wheel label
-        "wheel": detection_scores(wf, np.concatenate(mod_l)),
+        "wheel": detection_scores(wf, ml_),
         # the first pass's label: off its side partner and the one farther from the
         # median (at most one wheel a side), kept beside
         "wheel_vs_partner": detection_scores(wf, wl_),
+        # the monitor without the traction demand (section 5b of docs/findings.md),
+        # against both labels: what the demand adds
+        "wheel_without_demand": detection_scores(np.concatenate(plain_f), ml_),
+        "wheel_without_demand_vs_partner": detection_scores(np.concatenate(plain_f), wl_),
         # the same wheel flags against "off the robot's median slip" (what a gyro-based
         # detector claims; the label above names at most one wheel a side)
         "wheel_vs_median": detection_scores(wf, np.concatenate(med_l)),
         "gyro": all(r.gyro is not None for r in use),
         "flagged_side_steps": float(sf.any(axis=1).mean()),
     }
+
+
+def _demands(run: RunRecord) -> list[np.ndarray | None]:
+    """Per step the traction demand of the period (`robotd.slip.traction_demand`): the
+    duty recorded after the previous sample (applied over this period) against this
+    sample's speeds; None for the first step and wherever the duty is missing."""
+    ff = _run_config(run).control.feedforward
+    duty = np.asarray(run.duty, dtype=float)
+    out: list[np.ndarray | None] = [None] * run.steps
+    if duty.shape != np.shape(run.speeds):
+        return out
+    for k in range(1, run.steps):
+        out[k] = traction_demand(duty[k - 1], np.asarray(run.speeds[k], dtype=float), ff)
+    return out
 
 
 def _drift_stats(s: dict[str, Any], runs: list[RunRecord], kinds: Sequence[str]) -> None:
@@ -412,6 +440,8 @@ def _monitor(run: RunRecord) -> SlipMonitor:
         wheel_noise_rad_s=ss.wheel_noise_rad_s,
         H=kin.skid_H(track_factor(cfg)),
         gyro_variance=cfg.gyro.params().variance,
+        pair_demand=ss.slip_pair_demand,
+        low_grip_demand=ss.slip_low_grip_demand,
     )
 
 
