@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from robotd import messages
+from robotd.bus import OFFLINE, ONLINE, SAMPLE, Event, RobotBus
 from robotd.errors import InputError, RobotdError
-from robotd.laptop.bus import OFFLINE, ONLINE, SAMPLE, Event, RobotBus
 
 _log = logging.getLogger("robotd.foxglove")
 

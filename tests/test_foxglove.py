@@ -274,8 +274,8 @@ def test_layout_user_scripts_compute_mean_plus_minus_two_sigma(tmp_path: Path) -
 
 def test_messages_that_cannot_satisfy_their_schema_are_counted_not_forwarded() -> None:
     from robotd import config, messages
+    from robotd.bus import SAMPLE, Event
     from robotd.foxglove import FoxgloveBridge
-    from robotd.laptop.bus import SAMPLE, Event
     from robotd.transport import open_session
 
     def wheels(stamp: float) -> bytes:

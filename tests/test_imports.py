@@ -101,6 +101,19 @@ def test_domain_modules_import_neither_the_command_layer_nor_the_simulator() -> 
     assert {m: v for m, v in bad.items() if v} == {}
 
 
+def test_only_the_operator_tools_import_the_laptop_package() -> None:
+    """The daemon and its bridges (ros2/, foxglove.py) share `robotd.bus` with the laptop
+    tools; none of them reaches into ``robotd.laptop``."""
+    g = graph()
+    allowed = ("robotd.laptop", "robotd.commands", "robotd.study")
+    bad = {
+        m: sorted(n for n in g[m] if n.startswith("robotd.laptop"))
+        for m in g
+        if not m.startswith(allowed)
+    }
+    assert {m: v for m, v in bad.items() if v} == {}
+
+
 def test_every_command_line_lives_in_the_commands_package() -> None:
     from robotd.cli import COMMANDS
 

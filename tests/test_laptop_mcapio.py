@@ -206,7 +206,7 @@ def test_json_schema_inference_is_gone() -> None:
 
 def write_every_kind(path: Path) -> None:
     """Every topic a recording holds: wheels, two filters, status, alive, commands."""
-    from robotd.laptop.bus import OFFLINE, ONLINE, Event
+    from robotd.bus import OFFLINE, ONLINE, Event
     from robotd.laptop.record import LiveRecorder
 
     rec = McapRecorder(path, label="all")

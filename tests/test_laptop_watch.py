@@ -12,8 +12,8 @@ import json
 import pytest
 
 from robotd import messages
+from robotd.bus import ONLINE, SAMPLE, Event
 from robotd.errors import RobotdError
-from robotd.laptop.bus import ONLINE, SAMPLE, Event
 from robotd.laptop.trial import _check_accepts
 from robotd.laptop.watch import WatchState, json_line
 from robotd.messages import Fault, FaultKind, Mode, State

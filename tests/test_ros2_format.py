@@ -234,7 +234,7 @@ def test_bridge_counts_undecodable_robot_messages_and_ignores_commands():
     import time
 
     from robotd import config
-    from robotd.laptop.bus import SAMPLE, Event
+    from robotd.bus import SAMPLE, Event
     from robotd.ros2.bridge import Ros2Bridge
     from robotd.transport import open_session
 

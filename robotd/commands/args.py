@@ -48,8 +48,8 @@ def serve_bridge(args: argparse.Namespace, make: Callable[[Any], Any]) -> int:
     arguments, ``make(session)`` a started bridge (``.run(stop=, duration_s=)``, ``.close()``)
     and run it until SIGTERM, Ctrl-C or ``--duration`` seconds; the bridge is closed on
     every path. InputError for a ``--duration`` that is not > 0."""
+    from robotd.bus import open_from_args
     from robotd.errors import InputError
-    from robotd.laptop.bus import open_from_args
 
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")

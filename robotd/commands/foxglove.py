@@ -11,7 +11,7 @@ from robotd.commands.args import serve_bridge
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    from robotd.laptop.bus import add_network_args
+    from robotd.bus import add_network_args
 
     add_network_args(parser)
     parser.add_argument(

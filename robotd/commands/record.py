@@ -6,14 +6,14 @@ import argparse
 import sys
 import time
 
+from robotd.bus import RobotBus
 from robotd.errors import InputError
-from robotd.laptop.bus import RobotBus
 from robotd.laptop.mcapio import McapRecorder, RecordingWriteError
 from robotd.laptop.record import LiveRecorder, StopSignals, check_out_path, write_failure_summary
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    from robotd.laptop.bus import add_network_args
+    from robotd.bus import add_network_args
 
     parser.add_argument("out", metavar="OUT.mcap", help="the MCAP file to write")
     add_network_args(parser)
@@ -25,7 +25,7 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from robotd.laptop.bus import open_from_args
+    from robotd.bus import open_from_args
 
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration must be > 0, got {args.duration}")

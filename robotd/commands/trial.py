@@ -7,13 +7,13 @@ import math
 import sys
 from pathlib import Path
 
+from robotd.bus import RobotBus
 from robotd.errors import InputError
-from robotd.laptop.bus import RobotBus
 from robotd.laptop.trial import check_label, prompt_next, run_one, trial_path
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    from robotd.laptop.bus import add_network_args
+    from robotd.bus import add_network_args
 
     add_network_args(parser, many_robots=False)
     parser.add_argument("--label", required=True, help="what the run is, e.g. the road: ice")
@@ -35,7 +35,7 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from robotd.laptop.bus import open_from_args
+    from robotd.bus import open_from_args
 
     check_label(args.label)
     if not (math.isfinite(args.duration) and args.duration > 0):

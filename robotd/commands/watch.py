@@ -10,7 +10,7 @@ from robotd.laptop.watch import run
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    from robotd.laptop.bus import add_network_args
+    from robotd.bus import add_network_args
 
     add_network_args(parser)
     parser.add_argument("--json", action="store_true", help="print the messages as JSON lines")
@@ -23,7 +23,7 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from robotd.laptop.bus import RobotBus, open_from_args
+    from robotd.bus import RobotBus, open_from_args
 
     if args.count is not None and args.count < 1:
         raise InputError(f"--count must be >= 1, got {args.count}")

@@ -53,8 +53,8 @@ class LocalWatch:
         self._thread.start()
 
     def _run(self) -> None:
+        from robotd.bus import RobotBus
         from robotd.laptop import watch
-        from robotd.laptop.bus import RobotBus
         from robotd.transport import open_session
 
         zcfg = dataclasses.replace(self.cfg.zenoh, listen=(), connect=(), mode="peer")

@@ -17,8 +17,8 @@ from types import FrameType
 from typing import Any
 
 from robotd import messages
+from robotd.bus import OFFLINE, ONLINE, Event, RobotBus
 from robotd.errors import InputError
-from robotd.laptop.bus import OFFLINE, ONLINE, Event, RobotBus
 from robotd.laptop.mcapio import McapRecorder, RecordingWriteError
 
 

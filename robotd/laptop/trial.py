@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import TextIO
 
 from robotd import messages
+from robotd.bus import SAMPLE, Event, RobotBus
 from robotd.errors import InputError, RobotdError
-from robotd.laptop.bus import SAMPLE, Event, RobotBus
 from robotd.laptop.mcapio import (
     META_TRIAL,
     McapRecorder,

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from robotd import messages
+from robotd.bus import OFFLINE, ONLINE, SAMPLE, Event
 from robotd.errors import InputError
-from robotd.laptop.bus import OFFLINE, ONLINE, SAMPLE, Event
 from robotd.text import clean_lines
 
 _CLEAR = "\x1b[H\x1b[2J"  # cursor home, clear screen (plain ANSI, no curses)

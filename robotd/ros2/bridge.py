@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from robotd import messages
+from robotd.bus import OFFLINE, SAMPLE, Event, RobotBus
 from robotd.errors import InputError, RobotdError
-from robotd.laptop.bus import OFFLINE, SAMPLE, Event, RobotBus
 from robotd.ros2 import rmw, rosmsg
 
 _log = logging.getLogger("robotd.ros2")

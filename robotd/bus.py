@@ -1,4 +1,7 @@
-"""The laptop's side of the wire contract: one Zenoh session, robots' topics and liveliness.
+"""The subscriber's side of the wire contract: one Zenoh session, robots' topics and liveliness.
+
+Used by the laptop tools (watch, record, trial) and by the bridges that may run inside the
+daemon (ROS 2, Foxglove), so it sits beside them rather than in ``robotd.laptop``.
 
 `RobotBus` subscribes to ``robotd/<robot>/**`` (every robot, or the chosen ones) and to the
 liveliness tokens ``robotd/<robot>/alive`` (with history, so robots already up are seen,

@@ -12,7 +12,7 @@ from netutil import free_port, wait_for
 from support.daemon import peer_config
 
 from robotd import messages
-from robotd.laptop.bus import RobotBus
+from robotd.bus import RobotBus
 
 
 def test_pump_hands_every_event_in_order_and_stops_when_asked() -> None:
