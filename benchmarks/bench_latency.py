@@ -136,9 +136,10 @@ def _load() -> float:
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:
-    duration_s = 5.0 if quick else 20.0
     rows: list[dict[str, Any]] = []
     for rate_hz in (10.0, 50.0):
+        # 60 s at 10 Hz: 600 messages, so p99 is the 6th-largest latency, not the 2nd
+        duration_s = 5.0 if quick else (60.0 if rate_hz == 10.0 else 20.0)
         lat = measure(duration_s, rate_hz)
         load = _load()
         w = lat["wheels"]
