@@ -315,6 +315,14 @@ class SkidSteerConfig:
     soft_demand_periods: int = field(default=3, metadata=_check(positive))
     side_slip_gain_m_s: float = field(default=0.15, metadata=_check(non_negative))
     side_demand_deadband: float = field(default=0.3, metadata=_check(non_negative))
+    #: Slip monitor's wheel naming from the traction demand (duty - control.feedforward * w
+    #: per wheel, duty units; robotd/slip.py). Without a gyro: a flagged side whose wheels
+    #: demand more than the other side's by over this has both wheels named.
+    slip_pair_demand: float = field(default=0.4, metadata=_check(non_negative))
+    #: With a gyro: while no wheel's |traction demand| reaches this (low grip), wheels are
+    #: tested against the median of the four instead of the others' consensus. 0: never.
+    #: Both fitted on campaign seed 77 (docs/findings.md, section 5b).
+    slip_low_grip_demand: float = field(default=0.2, metadata=_check(non_negative))
 
 
 @dataclass(frozen=True)
