@@ -284,16 +284,17 @@ class SkidSteerConfig:
     #: m the slip monitor's m_left + m_right (m/s):
     #:   vx: slip_floor_m_s + traction_gain_m_s D + traction_gain_sq_m_s D^2 + monitor_gain m
     #:   wz: yaw_floor_rad_s + (traction_yaw_gain_m_s dD + traction_yaw_gain_sq_m_s dD^2
-    #:       + monitor_yaw_gain m) / (chi * track)
+    #:       + monitor_yaw_gain m + yaw_demand_gain_m_s D) / (chi * track)
     #: Defaults fitted on simulated seeds 5000-5019 (docs/findings.md), never the reported ones.
-    slip_floor_m_s: float = field(default=3e-5, metadata=_check(non_negative))
-    traction_gain_m_s: float = field(default=0.0075, metadata=_check(non_negative))
-    traction_gain_sq_m_s: float = field(default=0.21, metadata=_check(non_negative))
-    monitor_gain: float = field(default=0.068, metadata=_check(non_negative))
-    yaw_floor_rad_s: float = field(default=2.9e-4, metadata=_check(non_negative))
-    traction_yaw_gain_m_s: float = field(default=0.038, metadata=_check(non_negative))
-    traction_yaw_gain_sq_m_s: float = field(default=3.6, metadata=_check(non_negative))
-    monitor_yaw_gain: float = field(default=1.75, metadata=_check(non_negative))
+    slip_floor_m_s: float = field(default=3.6e-5, metadata=_check(non_negative))
+    traction_gain_m_s: float = field(default=2.2e-7, metadata=_check(non_negative))
+    traction_gain_sq_m_s: float = field(default=0.15, metadata=_check(non_negative))
+    monitor_gain: float = field(default=0.15, metadata=_check(non_negative))
+    yaw_floor_rad_s: float = field(default=5.2e-5, metadata=_check(non_negative))
+    traction_yaw_gain_m_s: float = field(default=0.049, metadata=_check(non_negative))
+    traction_yaw_gain_sq_m_s: float = field(default=4.5e-5, metadata=_check(non_negative))
+    monitor_yaw_gain: float = field(default=0.091, metadata=_check(non_negative))
+    yaw_demand_gain_m_s: float = field(default=0.031, metadata=_check(non_negative))
     #: Slip monitor: flag a side when |front - rear rim speed| exceeds this many sigmas.
     slip_threshold_sigma: float = field(default=5.0, metadata=_check(positive))
     #: Mean correction from the traction demand (docs/filters.md, "The mean"). With d_i
@@ -306,10 +307,7 @@ class SkidSteerConfig:
     #: by ``side_slip_gain_m_s`` (|dD| - deadband) / 2, the other side's slower by as much.
     #: 0 gains = no correction. Gains fitted on simulated seeds 5000-5019 (``robotd
     #: fit-budget``), never the reported ones; onset, width and periods chosen before it.
-    #: The shared term is off by default: its fitted 0.078 m/s takes sand's vx error from
-    #: 0.082 to 0.022 m/s, but no refit budget then keeps 85% of sand steps in the NEES
-    #: band (docs/findings.md 4b).
-    soft_slip_m_s: float = field(default=0.0, metadata=_check(non_negative))
+    soft_slip_m_s: float = field(default=0.078, metadata=_check(non_negative))
     soft_demand_onset: float = field(default=0.1, metadata=_check(non_negative))
     soft_demand_width: float = field(default=0.1, metadata=_check(positive))
     soft_demand_periods: int = field(default=3, metadata=_check(positive))

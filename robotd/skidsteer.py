@@ -184,7 +184,8 @@ class SkidSteerModel:
             # with a gyro: a wheel off the others by d moves the wheels' mean by d / n
             vx += float(np.sum(slip.wheel_flags * slip.wheel_dev_m_s)) / self.n
         # yaw: slip that differs between the sides turns the body unseen; each side's
-        # traction demand bounds how much it can slip
+        # traction demand bounds how much it can slip, and where every wheel pushes (D)
+        # the two sides' large slips need not be equal
         side = 0.0
         if self._left.any() and self._right.any():
             side = abs(float(np.mean(demand[self._left]) - np.mean(demand[self._right])))
@@ -192,6 +193,7 @@ class SkidSteerModel:
             ss.traction_yaw_gain_m_s * side
             + ss.traction_yaw_gain_sq_m_s * side * side
             + ss.monitor_yaw_gain * m
+            + ss.yaw_demand_gain_m_s * D
         )
         return Budget(vx, ss.yaw_floor_rad_s + dv * self._wz_per_m_s)
 

@@ -9,8 +9,8 @@ from robotd.study import budget_fit
 
 
 def test_fit_moves_nees_into_the_band_and_the_shipped_defaults_are_in_it() -> None:
-    data = budget_fit.collect([7001], ["normal", "sand"], duration_s=3.0)
-    zero = budget_fit.band(np.zeros(8), data)
+    data = budget_fit.collect([7001, 7002], ["normal", "sand"], duration_s=5.0)
+    zero = budget_fit.band(np.zeros(len(budget_fit.PARAMS)), data)
     assert zero["sand"][1] > 0.9  # no budget: sand is overconfident on almost every step
     p = budget_fit.fit(data, starts=1)
     fitted = budget_fit.band(p, data)

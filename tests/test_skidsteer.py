@@ -59,7 +59,7 @@ def test_the_budget_widens_the_reported_covariance_not_the_mean() -> None:
         f"filter.skid_steer.{k}=0"
         for k in ("slip_floor_m_s", "traction_gain_m_s", "traction_gain_sq_m_s", "monitor_gain",
                   "yaw_floor_rad_s", "traction_yaw_gain_m_s", "traction_yaw_gain_sq_m_s",
-                  "monitor_yaw_gain")
+                  "monitor_yaw_gain", "yaw_demand_gain_m_s")
     ]  # fmt: skip
     bare = replay(load(overrides=zero), speeds, dts, duty)["kf"]
     full = replay(load(overrides=SKID), speeds, dts, duty)["kf"]
@@ -99,7 +99,7 @@ def test_slip_is_reported_per_step_in_replay() -> None:
 
 # --- the mean correction from the traction demand (docs/filters.md, "The mean") ---
 
-SOFT = ["filter.skid_steer.soft_slip_m_s=0.078"]  # the fitted value (off by default)
+SOFT = ["filter.skid_steer.soft_slip_m_s=0.078"]  # the fitted default, whatever a test changes
 NO_MEAN = [*SKID, "filter.skid_steer.soft_slip_m_s=0", "filter.skid_steer.side_slip_gain_m_s=0"]
 
 
@@ -185,3 +185,19 @@ def test_the_paper_model_ignores_the_mean_correction() -> None:
     )
     np.testing.assert_array_equal(a.mean, b["kf"].mean)
     np.testing.assert_array_equal(a.cov, b["kf"].cov)
+
+
+def test_the_yaw_budget_grows_with_the_demand_every_wheel_has() -> None:
+    from robotd.slip import SlipReading
+    from robotd.study.budget_fit import PARAMS
+
+    zero = [f"filter.skid_steer.{k}=0" for k in PARAMS]
+    sk = SkidSteerModel(
+        load(overrides=[*SKID, *zero, "filter.skid_steer.yaw_demand_gain_m_s=0.03"])
+    )
+    calm = SlipReading(np.zeros(2), np.zeros(2), np.zeros(2, dtype=bool), np.zeros(0, dtype=bool))
+    # every wheel pushes alike: no left-right difference, no monitor, yet yaw is uncertain
+    b = sk.budget(np.full(4, 0.4), calm)
+    assert b.vx_m_s == 0.0
+    assert b.wz_rad_s == pytest.approx(0.03 * 0.4 / (2 * sk.chi * 0.0875))
+    assert sk.budget(np.zeros(4), calm).wz_rad_s == 0.0

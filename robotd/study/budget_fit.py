@@ -14,8 +14,8 @@ each road (``MEAN_ROADS`` by default: the mean correction must not hurt any road
 2. **the error budget** (`fit`): the runs are replayed with that correction and a zero
    budget; per step the (vx, wz) error, the filter's own covariance and the budget's
    features (traction demand D, its left-right difference dD, the slip monitor's m); the
-   eight parameters that put most steps of the budget roads inside the 95% NEES band,
-   with a penalty on steps above it.
+   nine parameters that put most steps of the budget roads inside the 95% NEES band,
+   with a penalty on steps above it (counted smoothly, `smooth_band`).
 
 It prints the ``--set`` lines. Fit on seeds the study does not report: campaign seeds come
 from ``--seed`` through a SeedSequence and never coincide with small integers like these.
@@ -38,8 +38,9 @@ PARAMS = (
     "traction_yaw_gain_m_s",
     "traction_yaw_gain_sq_m_s",
     "monitor_yaw_gain",
+    "yaw_demand_gain_m_s",
 )
-BOUNDS = [(0, 0.002), (0, 5), (0, 5), (0, 5), (0, 0.004), (0, 5), (0, 5), (0, 5)]
+BOUNDS = [(0, 0.002), (0, 5), (0, 5), (0, 5), (0, 0.004), (0, 5), (0, 5), (0, 5), (0, 5)]
 #: The mean correction's fitted parameters.
 MEAN_PARAMS = ("soft_slip_m_s", "side_slip_gain_m_s", "side_demand_deadband")
 #: Candidate deadbands of the side term (|dD|, duty units).
@@ -209,10 +210,10 @@ def collect(
 
 def nees2(p: np.ndarray, data: dict[str, Any]) -> np.ndarray:
     """(vx, wz) NEES of every step with budget parameters `p` (order of `PARAMS`)."""
-    a0, a1, a2, a3, b0, b1, b2, b3 = np.abs(p)
+    a0, a1, a2, a3, b0, b1, b2, b3, b4 = np.abs(p)
     D, dD, m = data["F"][:, 0], data["F"][:, 1], data["F"][:, 2]
     sx = a0 + a1 * D + a2 * D * D + a3 * m
-    sw = b0 + (b1 * dD + b2 * dD * dD + b3 * m) * data["wz_per_m_s"]
+    sw = b0 + (b1 * dD + b2 * dD * dD + b3 * m + b4 * D) * data["wz_per_m_s"]
     C = data["P"][:, [0, 2]][:, :, [0, 2]].copy()
     C[:, 0, 0] += sx**2
     C[:, 1, 1] += sw**2
@@ -233,20 +234,41 @@ def band(p: np.ndarray, data: dict[str, Any]) -> dict[str, tuple[float, float]]:
     return out
 
 
+def smooth_band(
+    p: np.ndarray, data: dict[str, Any], width: float = 0.25
+) -> dict[str, tuple[float, float]]:
+    """`band` with each step's inside/above a logistic of log NEES (`width`) at each band
+    edge instead of a count: the optimiser sees a slope where a count is flat."""
+    from robotd.study.stats import chi2_band
+
+    lo, hi = chi2_band(2)
+    ln = np.log(np.maximum(nees2(p, data), 1e-300))
+    over_lo = 1.0 / (1.0 + np.exp(-(ln - np.log(lo)) / width))
+    under_hi = 1.0 / (1.0 + np.exp(-(np.log(hi) - ln) / width))
+    out = {}
+    for r in dict.fromkeys(data["road"].tolist()):
+        m = data["road"] == r
+        out[r] = (float(np.mean(over_lo[m] * under_hi[m])), float(np.mean(1.0 - under_hi[m])))
+    return out
+
+
 def fit(data: dict[str, Any], starts: int = 12, seed: int = 0) -> np.ndarray:
-    """The parameters maximising steps inside the band, penalising steps above it."""
+    """The parameters maximising steps inside the band, penalising steps above it (on
+    `smooth_band`; Powell within `BOUNDS` from `starts` log-uniform starts)."""
     from scipy.optimize import minimize
 
     def loss(p: np.ndarray) -> float:
         return sum(
             max(0.0, 0.95 - ins) + 4.0 * max(0.0, above - 0.03)
-            for ins, above in band(p, data).values()
+            for ins, above in smooth_band(p, data).values()
         )
 
     rng = np.random.default_rng(seed)
     best: Any = None
     for _ in range(starts):
-        p0 = np.array([rng.uniform(*b) if b[1] < 1 else rng.uniform(0, 1) for b in BOUNDS])
+        # log-uniform starts (1e-5 to each bound): a start with every sigma far too large
+        # puts every step below the band, where the loss is flat
+        p0 = np.array([10 ** rng.uniform(-5, np.log10(hi)) for _, hi in BOUNDS])
         res = minimize(
             loss, p0, method="Powell", bounds=BOUNDS, options={"maxiter": 3000, "xtol": 1e-4}
         )
