@@ -101,9 +101,27 @@ class Estimates:
 # --------------------------------------------------------------------------------------
 
 
+_MIRRORS: dict[int, np.ndarray] = {}
+
+
+def _mirror_index(n: int) -> np.ndarray:
+    """Flat indices that gather an n x n matrix from its lower triangle (made once per n)."""
+    idx = _MIRRORS.get(n)
+    if idx is None:
+        idx = _MIRRORS[n] = np.array(
+            [max(i, j) * n + min(i, j) for i in range(n) for j in range(n)]
+        )
+    return idx
+
+
 def symmetrise(P: np.ndarray) -> np.ndarray:
-    """(P + P^T) / 2 over the last two axes: exactly symmetric."""
-    return (P + P.swapaxes(-1, -2)) * 0.5
+    """P's lower triangle mirrored onto its upper one, over the last two axes: exactly
+    symmetric (one gather; (P + P^T) / 2 takes three numpy operations and differs from it
+    by rounding only)."""
+    n = P.shape[-1]
+    if P.ndim == 2:
+        return P.reshape(n * n)[_mirror_index(n)].reshape(n, n)
+    return P.reshape(*P.shape[:-2], n * n)[..., _mirror_index(n)].reshape(P.shape)
 
 
 def _repair(A: np.ndarray, floor_rel: float = 1e-12) -> np.ndarray:
@@ -242,13 +260,6 @@ def _as_noise(R: Any, lead: tuple[int, ...], m: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
-def _matmul_const(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """A (..., a, b) @ B (b, c) as one matrix product: numpy would loop over the stack."""
-    if A.ndim <= 2:
-        return A @ B
-    return (A.reshape(-1, A.shape[-1]) @ B).reshape(*A.shape[:-1], B.shape[-1])
-
-
 def _T(A: np.ndarray) -> np.ndarray:
     """A^T over the last two axes; contiguous for a stack (numpy multiplies stacks of
     transposed views several times slower)."""
@@ -257,12 +268,12 @@ def _T(A: np.ndarray) -> np.ndarray:
 
 def _vecmat(v: np.ndarray, M: np.ndarray) -> np.ndarray:
     """v (..., a) times M (a, b) or (..., a, b) -> (..., b)."""
-    return v @ M if M.ndim == 2 else np.einsum("...i,...ij->...j", v, M)
+    return v.dot(M) if M.ndim == 2 else np.einsum("...i,...ij->...j", v, M)
 
 
 def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
     """M (a, b) or (..., a, b) times v (..., b) -> (..., a)."""
-    return v @ M.T if M.ndim == 2 else np.einsum("...ij,...j->...i", M, v)
+    return v.dot(M.T) if M.ndim == 2 else np.einsum("...ij,...j->...i", M, v)
 
 
 #: What `_correct` returns: posterior x, P and chol(P) (None when not known), y, S, the
@@ -353,10 +364,10 @@ def _correct(
     Ls, A, Lp = L[..., :m, :m], L[..., m:k, :m], L[..., m:k, m:k]
     e = _vecmat(y, L[..., k:, :m]) if shared else L[..., k, :m]  # Ls^-1 y
     ones = _filled(m, 1.0)
-    nis = (e * e) @ ones
-    loglik = -0.5 * (nis + m * LOG_2PI) - np.log(Ls.diagonal(0, -2, -1)) @ ones
+    nis = (e * e).dot(ones)
+    loglik = -0.5 * (nis + m * LOG_2PI) - np.log(Ls.diagonal(0, -2, -1)).dot(ones)
     x_post = x + _matvec(A, e)  # x + K y
-    P_post = symmetrise(Lp @ _T(Lp))
+    P_post = symmetrise(Lp.dot(Lp.T) if Lp.ndim == 2 else Lp @ _T(Lp))
     S = J[..., :m, :m]
     if nis_gate is None:
         if finite is None:
@@ -552,7 +563,8 @@ class KalmanFilter(_Filter):
         if self._F_is_I:
             return self.x, symmetrise(self.P + Q)
         F = self.F
-        return self.x @ F.T, symmetrise(F @ self.P @ F.T + Q)
+        P = F.dot(self.P).dot(F.T) if self.P.ndim == 2 else F @ self.P @ F.T
+        return self.x.dot(F.T), symmetrise(P + Q)
 
     def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray]:
         """zp = H x and J = G P G^T + the border, G = [H; I; 0]: S = H P H^T + R,
@@ -570,8 +582,8 @@ class KalmanFilter(_Filter):
             GG = np.ascontiguousarray(np.kron(G, G).T)  # (n n, s s)
             c = self._products = (H, shared, np.ascontiguousarray(H.T), GG)
         s = n + m + (m if shared else 1)
-        J = (P.reshape(*plead, n * n) @ c[3]).reshape(*plead, s, s)
-        return _plus_border(J, self._border(R, shared)), self.x @ c[2]
+        J = P.reshape(*plead, n * n).dot(c[3]).reshape(*plead, s, s)
+        return _plus_border(J, self._border(R, shared)), self.x.dot(c[2])
 
     def update(self, z: Any, R: Any = None, H: Any = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``H``: this step's model); the posterior."""
@@ -617,9 +629,9 @@ class MerweScaledSigmaPoints:
     def offsets(self, L: np.ndarray) -> np.ndarray:
         """The points minus the mean, (..., 2n+1, n), for L = chol(P) (..., n, n)."""
         if L.ndim <= 2:
-            return (L @ self._U).T
+            return L.dot(self._U).T
         n, lead = self.n, L.shape[:-2]
-        return (L.reshape(*lead, n * n) @ self._spread).reshape(*lead, 2 * n + 1, n)
+        return L.reshape(*lead, n * n).dot(self._spread).reshape(*lead, 2 * n + 1, n)
 
     @property
     def num_sigmas(self) -> int:
@@ -660,7 +672,7 @@ def _rows(v: np.ndarray, N: int) -> np.ndarray:
         return v[None, :]
     k = v.shape[-1]
     tile = _constant(("tile", k, N), lambda: np.tile(np.eye(k), N))
-    return (v @ tile).reshape(*v.shape[:-1], N, k)
+    return v.dot(tile).reshape(*v.shape[:-1], N, k)
 
 
 def _times_rows(d: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -675,10 +687,10 @@ def _times_rows(d: np.ndarray, W: np.ndarray) -> np.ndarray:
 def _weighted_sum(W: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
     """sum_i W_i sigmas[..., i, :] (..., k)."""
     if sigmas.ndim <= 2:
-        return W @ sigmas
+        return W.dot(sigmas)
     N, k = sigmas.shape[-2:]
     Wk = _constant(("weights", W.tobytes(), k), lambda: np.kron(W[:, None], np.eye(k)))
-    return sigmas.reshape(*sigmas.shape[:-2], N * k) @ Wk
+    return sigmas.reshape(*sigmas.shape[:-2], N * k).dot(Wk)
 
 
 def unscented_transform(
@@ -688,7 +700,8 @@ def unscented_transform(
     of transformed points ``sigmas`` (..., 2n+1, k)."""
     mean = _weighted_sum(Wm, sigmas)
     d = sigmas - _rows(mean, sigmas.shape[-2])
-    cov = d.swapaxes(-1, -2) @ _times_rows(d, Wc)
+    dW = _times_rows(d, Wc)
+    cov = d.T.dot(dW) if d.ndim == 2 else _T(d) @ dW
     if noise is not None:
         cov = cov + noise if np.shape(noise) != cov.shape else np.add(cov, noise, out=cov)
     return mean, cov
@@ -781,8 +794,12 @@ class UnscentedKalmanFilter(_Filter):
         dz = self.sigmas_h - _rows(zp, N)
         dzW = _times_rows(dz, self.Wc)
         J = np.zeros((*dz.shape[:-2], k + 1, k + 1))  # lower triangle filled below
-        np.matmul(dz.swapaxes(-1, -2), dzW, out=J[..., :m, :m])  # S - R
-        np.matmul(dx.swapaxes(-1, -2), dzW, out=J[..., m:k, :m])  # Pxz
+        if dz.ndim == 2:
+            J[:m, :m] = dz.T.dot(dzW)  # S - R
+            J[m:k, :m] = dx.T.dot(dzW)  # Pxz
+        else:
+            np.matmul(_T(dz), dzW, out=J[..., :m, :m])
+            np.matmul(_T(dx), dzW, out=J[..., m:k, :m])
         J[..., m:k, m:k] = self.P  # the transform of the redrawn points is P itself
         J = _plus_border(J, self._border(R, False))
         return J, zp
