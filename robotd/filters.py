@@ -701,7 +701,7 @@ def unscented_transform(
     mean = _weighted_sum(Wm, sigmas)
     d = sigmas - _rows(mean, sigmas.shape[-2])
     dW = _times_rows(d, Wc)
-    cov = d.T.dot(dW) if d.ndim == 2 else _T(d) @ dW
+    cov = d.T.dot(dW) if d.ndim == 2 else d.swapaxes(-1, -2) @ dW
     if noise is not None:
         cov = cov + noise if np.shape(noise) != cov.shape else np.add(cov, noise, out=cov)
     return mean, cov
@@ -798,8 +798,8 @@ class UnscentedKalmanFilter(_Filter):
             J[:m, :m] = dz.T.dot(dzW)  # S - R
             J[m:k, :m] = dx.T.dot(dzW)  # Pxz
         else:
-            np.matmul(_T(dz), dzW, out=J[..., :m, :m])
-            np.matmul(_T(dx), dzW, out=J[..., m:k, :m])
+            np.matmul(dz.swapaxes(-1, -2), dzW, out=J[..., :m, :m])
+            np.matmul(dx.swapaxes(-1, -2), dzW, out=J[..., m:k, :m])
         J[..., m:k, m:k] = self.P  # the transform of the redrawn points is P itself
         J = _plus_border(J, self._border(R, False))
         return J, zp
