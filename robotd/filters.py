@@ -286,41 +286,159 @@ _Posterior = tuple[
 ]  # fmt: skip
 
 
-def _border(R: np.ndarray, n: int, shared: bool) -> np.ndarray:
-    """The constant part of the matrix `_correct` factors: R in the S block and the
-    border, [[R, ., .], [0, 0, .], [0, 0, b]] ((..., m+n+1, m+n+1), one factorisation
-    per run) or [[R, ., .], [0, 0, .], [I, 0, b I]] ((..., 2m+n, 2m+n), one shared by
-    every run, ``shared``); ``R`` (m, m) or one per run (..., m, m). Only lower
-    triangles are read."""
-    m = R.shape[-1]
+def _plus_noise(C: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """C + R for a new C (..., m, m) and R (m, m) or one per run; a shared R is added to
+    the flattened stack (numpy adds an (m, m) to a stack in m-element pieces, several
+    times slower)."""
+    if R.ndim == 2 and C.ndim > 2:
+        flat = C.reshape(*C.shape[:-2], -1)
+        flat += R.reshape(-1)
+        return C
+    return C + R
+
+
+_TEMPLATES: dict[tuple[int, int, bool], np.ndarray] = {}
+
+
+def _bordered(
+    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, y: np.ndarray, shared: bool
+) -> np.ndarray:
+    """The matrix `_correct` factors: the joint covariance of (z, x) bordered by y,
+    [[S, Pxz^T, y], [Pxz, P, 0], [y^T, 0, b]] ((..., m+n+1, m+n+1), one per run), or by
+    an identity when one S serves runs with different y (``shared``),
+    [[S, Pxz^T, I], [Pxz, P, 0], [I, 0, b I]] ((..., 2m+n, 2m+n)). Lower triangle only."""
+    m, n = S.shape[-1], P.shape[-1]
     k = m + n
-    extra = m if shared else 1
-    C = np.zeros((*R.shape[:-2], k + extra, k + extra))
-    C[..., :m, :m] = R
-    if shared:
-        C[..., k:, :m] = np.eye(m)
-    C[..., k:, k:] = _BORDER * np.eye(extra)
-    return C
+    C = _TEMPLATES.get((m, n, shared))
+    if C is None:  # the constant part: zeros and the border (made once per shape)
+        extra = m if shared else 1
+        C = np.zeros((k + extra, k + extra))
+        if shared:
+            C[k:, :m] = np.eye(m)
+        C[k:, k:] = _BORDER * np.eye(extra)
+        _TEMPLATES[(m, n, shared)] = C
+    if S.ndim == Pxz.ndim == P.ndim == 2 and (shared or y.ndim == 1):  # one matrix
+        J = C.copy()
+        J[:m, :m] = S
+        J[m:k, :m] = Pxz
+        J[m:k, m:k] = P
+        if not shared:
+            J[k, :m] = y
+        return J
+    # the runs' shape: each of S, Pxz, P (and y unless shared) has it or none
+    lead = max(S.shape[:-2], Pxz.shape[:-2], P.shape[:-2], () if shared else y.shape[:-1], key=len)
+    J = np.broadcast_to(C, (*lead, *C.shape)).copy()
+    J[..., :m, :m] = S
+    J[..., m:k, :m] = Pxz
+    J[..., m:k, m:k] = P
+    if not shared:
+        J[..., k, :m] = y
+    return J
 
 
-def _plus_border(J: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """J + C (C: one (s, s) for all, or one per run), in place when the shapes allow; a
-    shared C is added to the flattened stack (numpy adds an (s, s) to a stack in s-element
-    pieces, several times slower)."""
-    if C.shape == J.shape:
-        J += C
-        return J
-    if C.ndim == 2 and J.ndim > 2:
-        flat = J.reshape(*J.shape[:-2], -1)
-        flat += C.reshape(-1)
-        return J
-    return J + C
+def _entry_major(A: np.ndarray) -> np.ndarray:
+    """A stack (runs, a, b) as (a, b, runs), contiguous: each entry one contiguous row
+    of the runs, so that an elementwise operation on an entry is one pass over a row."""
+    return np.ascontiguousarray(A.transpose(1, 2, 0))
+
+
+def _cholesky_rows(A: np.ndarray) -> np.ndarray:
+    """Cholesky-Banachiewicz of matrices stored entry-major, A (k, k, runs) -> L (k, k,
+    runs), reading the lower triangle only; a NaN, infinite or zero pivot reaches the
+    last one (the caller checks it; the caller silences the floating-point errors)."""
+    k = A.shape[0]
+    L = np.zeros(A.shape)
+    for j in range(k):
+        s = A[j, j]
+        for p in range(j):
+            s = s - L[j, p] * L[j, p]
+        d = np.sqrt(s)
+        L[j, j] = d
+        if j + 1 < k:
+            t = A[j + 1 :, j]
+            for p in range(j):
+                t = t - L[j + 1 :, p] * L[j, p]
+            L[j + 1 :, j] = t * (1.0 / d)
+    return L
+
+
+def _block_factor(
+    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """`_factor_joint` block by block over a stack of runs, in closed form: Ls = chol(S),
+    X = [Pxz; y^T] Ls^-T by forward substitution, the Schur complement C = P - A A^T
+    (A = X's first n rows; P - K S K^T) and Lp = chol(C). C is the posterior (positive
+    definite, as Lp exists). The same factor as LAPACK's of the bordered matrix
+    (`_bordered`) without forming it. The work is done entry-major (`_entry_major`: one
+    contiguous pass over the runs per entry and term) and the results turned back. None
+    when a pivot of Ls or Lp is not positive and finite (the caller then takes the
+    guarded path)."""
+    m, n = S.shape[-1], P.shape[-1]
+    lead = S.shape[:-2]
+    St = _entry_major(S.reshape(-1, m, m))
+    runs = St.shape[2]
+    Bt = np.empty((m, n + 1, runs))  # column i of [Pxz; y^T], entry-major
+    Bt[:, :n] = np.broadcast_to(Pxz, (*lead, n, m)).reshape(runs, n, m).transpose(2, 1, 0)
+    Bt[:, n] = y.reshape(runs, m).T
+    Pt = _entry_major(np.broadcast_to(P, (*lead, n, n)).reshape(runs, n, n))
+    X = np.empty(Bt.shape)
+    C = np.empty(Pt.shape)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        Ls = _cholesky_rows(St)
+        for i in range(m):
+            t = Bt[i]
+            for p in range(i):
+                t = t - X[p] * Ls[i, p]
+            X[i] = t * (1.0 / Ls[i, i])
+        for b in range(n):  # lower triangle of P - A A^T, then its mirror
+            C[b:, b] = Pt[b:, b] - (X[:, b:n] * X[:, b, None]).sum(axis=0)
+            C[b, b + 1 :] = C[b + 1 :, b]
+        Lp = _cholesky_rows(C)
+    last = np.concatenate([Ls[-1, -1], Lp[-1, -1]])
+    if not ((last > 0) & (last < np.inf)).all():
+        return None
+    back = (2, 0, 1)
+    return (
+        np.ascontiguousarray(Ls.transpose(back)).reshape(S.shape),
+        np.ascontiguousarray(X.transpose(2, 1, 0)).reshape(*lead, n + 1, m),
+        np.ascontiguousarray(Lp.transpose(back)).reshape(*lead, n, n),
+        np.ascontiguousarray(C.transpose(back)).reshape(*lead, n, n),
+    )
+
+
+def _factor_joint(
+    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, y: np.ndarray, shared: bool, name: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The Cholesky factor L of the bordered joint covariance (`_bordered`) in the pieces
+    `_correct` reads: Ls = L[:m, :m], X = L[m:, :m], Lp = L[m:k, m:k], and the posterior
+    Lp Lp^T; and how many matrices were repaired.
+
+    One LAPACK call online (one matrix). A stack of runs with blocks of at most
+    `_CLOSED_K` rows is factored block by block in closed form (`_block_factor`: numpy's
+    LAPACK loop costs about 0.3 us per 8 x 8 matrix, and forming the bordered stack as
+    much again); where that meets a bad pivot, and for everything else, `cholesky`
+    factors the bordered matrix with the repair guard.
+    """
+    m, n = S.shape[-1], P.shape[-1]
+    if (
+        not shared and S.ndim > 2 and max(m, n) <= _CLOSED_K
+        and S.size >= _CLOSED_MIN * m * m
+    ):  # fmt: skip
+        got = _block_factor(S, Pxz, P, y)
+        if got is not None:
+            return (*got, 0)
+    k = m + n
+    L, repaired = cholesky(_bordered(S, Pxz, P, y, shared), name, core=k)
+    Lp = L[..., m:k, m:k]
+    P_post = symmetrise(Lp.dot(Lp.T) if Lp.ndim == 2 else Lp @ _T(Lp))
+    return L[..., :m, :m], L[..., m:, :m], Lp, P_post, repaired
 
 
 def _correct(
     x: np.ndarray,
     P: np.ndarray,
-    J: np.ndarray,
+    S: np.ndarray,
+    Pxz: np.ndarray,
     y: np.ndarray,
     nis_gate: float | None,
     name: str,
@@ -351,24 +469,19 @@ def _correct(
     A run whose z is not finite is skipped (its y counts as 0; nis, loglik nan); a run over
     the NIS gate is gated. Both keep the prediction.
     """
-    m = y.shape[-1]
-    k = m + x.shape[-1]
+    m, n = y.shape[-1], x.shape[-1]
     finite = None
     if np.count_nonzero(np.isfinite(y)) != y.size:
         finite = np.isfinite(y).all(axis=-1)
         y = np.where(finite[..., None], y, 0.0)
-    shared = J.shape[-1] != k + 1
-    if not shared:
-        J[..., k, :m] = y
-    L, repaired = cholesky(J, name, core=k)
-    Ls, A, Lp = L[..., :m, :m], L[..., m:k, :m], L[..., m:k, m:k]
-    e = _vecmat(y, L[..., k:, :m]) if shared else L[..., k, :m]  # Ls^-1 y
+    shared = S.ndim - 2 < y.ndim - 1  # one S for runs with different y
+    Ls, X, Lp, P_post, repaired = _factor_joint(S, Pxz, P, y, shared, name)
+    A = X[..., :n, :]
+    e = _vecmat(y, X[..., n:, :]) if shared else X[..., n, :]  # Ls^-1 y
     ones = _filled(m, 1.0)
     nis = (e * e).dot(ones)
     loglik = -0.5 * (nis + m * LOG_2PI) - np.log(Ls.diagonal(0, -2, -1)).dot(ones)
     x_post = x + _matvec(A, e)  # x + K y
-    P_post = symmetrise(Lp.dot(Lp.T) if Lp.ndim == 2 else Lp @ _T(Lp))
-    S = J[..., :m, :m]
     if nis_gate is None:
         if finite is None:
             return x_post, P_post, Lp, y, S, (A, Ls), nis, loglik, None, None, repaired
@@ -420,7 +533,6 @@ class _Filter:
         self.y = np.zeros(dim_z)
         self.S = np.eye(dim_z)
         self._gain: tuple[np.ndarray, np.ndarray] = (np.zeros((n, dim_z)), np.eye(dim_z))
-        self._borders: tuple[np.ndarray, bool, np.ndarray] | None = None
         self._what = f"{self._name} covariance"
 
     @property
@@ -443,20 +555,11 @@ class _Filter:
         """The prediction (x, P) of every run over dt (...) with process noise Q."""
         raise NotImplementedError
 
-    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray]:
-        """(J, zp) under the prediction: the joint covariance of (z, x) [[S, Pxz^T],
-        [Pxz, P]] (S with R) inside `_correct`'s bordered matrix (its y row left to fill),
-        and the predicted measurement zp (..., m)."""
+    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(S, Pxz, zp) under the prediction: the innovation covariance S (..., m, m)
+        (with R), the cross-covariance Pxz (..., n, m) of x and z, and the predicted
+        measurement zp (..., m)."""
         raise NotImplementedError
-
-    def _border(self, R: np.ndarray, shared: bool) -> np.ndarray:
-        """`_border` of R, kept while the filter's R is used (one per step otherwise)."""
-        if R is not self.R:
-            return _border(R, self.dim_x, shared)
-        c = self._borders
-        if c is None or c[0] is not R or c[1] != shared:
-            c = self._borders = (R, shared, _border(R, self.dim_x, shared))
-        return c[2]
 
     def predict(self, dt: Any = 1.0, Q: np.ndarray | None = None) -> None:
         """Prior over dt (s): a float for every run, or one per run (...); nothing for the
@@ -487,8 +590,8 @@ class _Filter:
         m = Rm.shape[-1]
         if zz.shape != (*lead, m):
             raise ValueError(f"measurement must have shape {(*lead, m)}, got {zz.shape}")
-        J, zp = self._joint(Rm, model)
-        post = _correct(self.x, self.P, J, zz - zp, self.nis_gate, self._what, self._L)
+        S, Pxz, zp = self._joint(Rm, model)
+        post = _correct(self.x, self.P, S, Pxz, zz - zp, self.nis_gate, self._what, self._L)
         self.x = post[0]
         self.P = post[1]
         self._L = post[2]
@@ -555,8 +658,8 @@ class KalmanFilter(_Filter):
         self.F = _as_matrix(F, (n, n), "F")
         self.H = _as_matrix(Hm, (self.dim_z, n), "H")
         self._F_is_I = bool(np.array_equal(self.F, np.eye(n)))
-        #: (H, shared, H^T, (G kron G)^T) of the last update's H
-        self._products: tuple[np.ndarray, bool, np.ndarray, np.ndarray] | None = None
+        #: (H, H^T, [(H kron H)^T | (I kron H)^T]) of the last update's H
+        self._products: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _propagate(self, dt: Any, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x = F x, P = F P F^T + Q."""
@@ -566,24 +669,22 @@ class KalmanFilter(_Filter):
         P = F.dot(self.P).dot(F.T) if self.P.ndim == 2 else F @ self.P @ F.T
         return self.x.dot(F.T), symmetrise(P + Q)
 
-    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray]:
-        """zp = H x and J = G P G^T + the border, G = [H; I; 0]: S = H P H^T + R,
-        Pxz = P H^T and P in one product, vec(J) = (G kron G) vec(P) (G kron G is made
+    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """zp = H x, S = H P H^T + R and Pxz = P H^T, the last two in one product with
+        vec(P): [vec(H P H^T), vec(P H^T)] = vec(P) [(H kron H)^T | (I kron H)^T] (made
         once per H)."""
         n = self.dim_x
         m = R.shape[-1]
         H = self.H if model is None else _as_matrix(model, (m, n), "H")
         P = self.P
         plead = P.shape[:-2]
-        shared = len(plead) < self.x.ndim - 1 and R.ndim == 2
         c = self._products
-        if c is None or c[0] is not H or c[1] != shared:
-            G = np.vstack([H, np.eye(n), np.zeros((m if shared else 1, n))])
-            GG = np.ascontiguousarray(np.kron(G, G).T)  # (n n, s s)
-            c = self._products = (H, shared, np.ascontiguousarray(H.T), GG)
-        s = n + m + (m if shared else 1)
-        J = P.reshape(*plead, n * n).dot(c[3]).reshape(*plead, s, s)
-        return _plus_border(J, self._border(R, shared)), self.x.dot(c[2])
+        if c is None or c[0] is not H:
+            M = np.hstack([np.kron(H, H).T, np.kron(np.eye(n), H).T])  # (n n, m m + n m)
+            c = self._products = (H, np.ascontiguousarray(H.T), np.ascontiguousarray(M))
+        v = P.reshape(*plead, n * n).dot(c[2])
+        S = _plus_noise(v[..., : m * m].reshape(*plead, m, m), R)
+        return S, v[..., m * m :].reshape(*plead, n, m), self.x.dot(c[1])
 
     def update(self, z: Any, R: Any = None, H: Any = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``H``: this step's model); the posterior."""
@@ -779,13 +880,12 @@ class UnscentedKalmanFilter(_Filter):
         x, P = unscented_transform(sigmas_f, self.Wm, self.Wc, Q)
         return x, symmetrise(P)
 
-    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray]:
+    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sigma points redrawn from the prediction (``sigmas_f``), through hx (``sigmas_h``):
         zp and S = sum Wc dz dz^T + R by the unscented transform, Pxz = sum Wc dx dz^T
-        (eqs. 25, 27), and P, in `_correct`'s bordered matrix."""
+        (eqs. 25, 27)."""
         hx = self.hx if model is None else model
         m = R.shape[-1]
-        k = m + self.dim_x
         N = self.points.num_sigmas
         dx = self.points.offsets(self._factor())  # sigmas_f - x
         self.sigmas_f = dx + _rows(self.x, N)
@@ -793,16 +893,10 @@ class UnscentedKalmanFilter(_Filter):
         zp = _weighted_sum(self.Wm, self.sigmas_h)
         dz = self.sigmas_h - _rows(zp, N)
         dzW = _times_rows(dz, self.Wc)
-        J = np.zeros((*dz.shape[:-2], k + 1, k + 1))  # lower triangle filled below
         if dz.ndim == 2:
-            J[:m, :m] = dz.T.dot(dzW)  # S - R
-            J[m:k, :m] = dx.T.dot(dzW)  # Pxz
-        else:
-            np.matmul(dz.swapaxes(-1, -2), dzW, out=J[..., :m, :m])
-            np.matmul(dx.swapaxes(-1, -2), dzW, out=J[..., m:k, :m])
-        J[..., m:k, m:k] = self.P  # the transform of the redrawn points is P itself
-        J = _plus_border(J, self._border(R, False))
-        return J, zp
+            return dz.T.dot(dzW) + R, dx.T.dot(dzW), zp
+        S = _plus_noise(dz.swapaxes(-1, -2) @ dzW, R)
+        return S, dx.swapaxes(-1, -2) @ dzW, zp
 
     def update(self, z: Any, R: Any = None, hx: Hx | None = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``hx``: this step's model); the posterior."""
@@ -860,7 +954,7 @@ def _run_batch(
     zk = zs.swapaxes(0, 1)
     for k in range(steps):
         dt, s = dts[k], scales[k]
-        # Q times each run's scale, on Q flattened (see `_plus_border`)
+        # Q times each run's scale, on Q flattened (see `_plus_noise`)
         Qs = (s[:, None] * Q.reshape(-1)).reshape(-1, n, n) if s.shape[0] > 1 else Q * s[0]
         flt.predict(dt if dt.shape[0] > 1 else dt[0], Qs)
         post = flt._update(zk[k], None, None)

@@ -19,6 +19,8 @@ from robotd.filters import (
     KalmanFilter,
     MerweScaledSigmaPoints,
     UnscentedKalmanFilter,
+    _block_factor,
+    _bordered,
     batch_kf,
     batch_ukf,
     cholesky,
@@ -307,8 +309,14 @@ def test_batch_ukf_equals_sequential_with_gating() -> None:
 def test_batch_path_equals_online_path_run_by_run(kind: str, runs: int) -> None:
     """The batch path is the online filter with a leading runs axis: run j of a batch equals
     an online filter fed run j, with jittered dt, dt <= 0, a skipped (non-finite) reading
-    and a gated outlier. With 24 runs the UKF's stacked 3 x 3 factorisations take the
-    closed form, online LAPACK."""
+    and a gated outlier. With 24 runs the stacked factorisations take the closed form
+    (the 3 x 3 P and the joint covariance block by block), online LAPACK.
+
+    Mean, covariance and log-likelihood agree to 1e-12. NIS = |Ls^-1 y|^2 carries the
+    conditioning of S: at the first update from P0 = 5 I, cond(S) = 4e4, so two
+    backward-stable factorisations agree only to about cond(S) * eps = 4e-12 of it (here
+    online LAPACK and the batch's closed form are within 1.4e-12 and 1.8e-12 of the value
+    in exact rational arithmetic), hence rtol 1e-11 for NIS."""
     rng = np.random.default_rng(21)
     steps = 40
     zs = 6.54 + rng.normal(scale=0.5, size=(runs, steps, 4))
@@ -335,7 +343,7 @@ def test_batch_path_equals_online_path_run_by_run(kind: str, runs: int) -> None:
             e = flt.update(zs[j, k])
             np.testing.assert_allclose(b.mean[j, k], e.mean, rtol=0, atol=1e-12)
             np.testing.assert_allclose(b.cov[j, k], e.cov, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(b.nis[j, k], e.nis, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(b.nis[j, k], e.nis, rtol=1e-11, atol=1e-12)
             np.testing.assert_allclose(b.loglik[j, k], e.loglik, rtol=1e-12, atol=1e-12)
             assert (b.gated[j, k], b.skipped[j, k]) == (e.gated, e.skipped)
 
@@ -583,3 +591,46 @@ def test_closed_form_cholesky_of_a_stack_equals_lapack_and_keeps_the_guards() ->
     S[11] = np.nan
     with pytest.raises(FilterError, match="S is not finite"):
         cholesky(S, "S")
+
+
+def test_block_factor_of_a_stack_equals_lapack_on_the_bordered_matrix_and_keeps_the_guards() -> (
+    None
+):
+    """A stack of >= 16 runs factors the joint covariance block by block in closed form:
+    the same pieces as LAPACK's factor of the bordered matrix; a run whose prior cannot be
+    factored makes the stack take the guarded path, where only that run is repaired and
+    counted, and a non-finite prior is refused."""
+    rng = np.random.default_rng(41)
+    runs = 20
+    A = rng.normal(size=(runs, 3, 3))
+    P = A @ A.swapaxes(-1, -2) + 0.1 * np.eye(3)
+    Pxz = P @ HT
+    S = H @ P @ HT + R
+    y = rng.normal(size=(runs, 4))
+    Ls, X, Lp, C = _block_factor(S, Pxz, P, y)
+    L = np.linalg.cholesky(_bordered(S, Pxz, P, y, False))
+    np.testing.assert_allclose(Ls, L[:, :4, :4], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(X, L[:, 4:, :4], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Lp, L[:, 4:7, 4:7], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(C, Lp @ Lp.swapaxes(-1, -2), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(C, C.swapaxes(-1, -2))
+    bad = P.copy()
+    bad[5] = np.diag([1.0, -1e-3, 1.0])  # indefinite by a hair
+    assert _block_factor(H @ bad @ HT + R, bad @ HT, bad, y) is None
+    z = np.array([6.0, 7.0, 6.5, 6.2])
+    kf = paper_kf()
+    kf.x = np.zeros((runs, 3))
+    kf.P = np.stack([P0] * runs)
+    kf.P[5] = np.diag([1.0, -1e-3, 1.0])
+    got = kf.update_runs(np.stack([z] * runs))
+    assert kf.recoveries == 1
+    one, alone = paper_kf(), paper_kf()
+    one.P = np.diag([1.0, -1e-3, 1.0])
+    e_bad, e_good = one.update(z), alone.update(z)
+    np.testing.assert_allclose(got.mean[5], e_bad.mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.cov[0], e_good.cov, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.mean[19], e_good.mean, rtol=0, atol=1e-12)
+    kf.P = np.stack([P0] * runs)
+    kf.P[7] = np.nan
+    with pytest.raises(FilterError, match="KF covariance is not finite"):
+        kf.update_runs(np.stack([z] * runs))
