@@ -296,6 +296,25 @@ class SkidSteerConfig:
     monitor_yaw_gain: float = field(default=1.75, metadata=_check(non_negative))
     #: Slip monitor: flag a side when |front - rear rim speed| exceeds this many sigmas.
     slip_threshold_sigma: float = field(default=5.0, metadata=_check(positive))
+    #: Mean correction from the traction demand (docs/filters.md, "The mean"). With d_i
+    #: the signed demand of wheel i in its direction of rotation (duty - feedforward * w)
+    #: and P the smallest d_i over the last ``soft_demand_periods`` periods (every wheel
+    #: has had to push that long: soft ground or a load), every rim speed is taken
+    #: ``soft_slip_m_s`` * clip((P - soft_demand_onset) / soft_demand_width, 0, 1) faster
+    #: than its ground. The side whose demand exceeds the other's by dD beyond
+    #: ``side_demand_deadband`` is taken as held back: its ground faster than its wheels
+    #: by ``side_slip_gain_m_s`` (|dD| - deadband) / 2, the other side's slower by as much.
+    #: 0 gains = no correction. Gains fitted on simulated seeds 5000-5019 (``robotd
+    #: fit-budget``), never the reported ones; onset, width and periods chosen before it.
+    #: The shared term is off by default: its fitted 0.078 m/s takes sand's vx error from
+    #: 0.082 to 0.022 m/s, but no refit budget then keeps 85% of sand steps in the NEES
+    #: band (docs/findings.md 4b).
+    soft_slip_m_s: float = field(default=0.0, metadata=_check(non_negative))
+    soft_demand_onset: float = field(default=0.1, metadata=_check(non_negative))
+    soft_demand_width: float = field(default=0.1, metadata=_check(positive))
+    soft_demand_periods: int = field(default=3, metadata=_check(positive))
+    side_slip_gain_m_s: float = field(default=0.15, metadata=_check(non_negative))
+    side_demand_deadband: float = field(default=0.3, metadata=_check(non_negative))
     #: Slip monitor's wheel naming from the traction demand (duty - control.feedforward * w
     #: per wheel, duty units; robotd/slip.py). Without a gyro: a flagged side whose wheels
     #: demand more than the other side's by over this has both wheels named.
