@@ -35,7 +35,8 @@ What it cannot see (by construction, not tuning):
 
 **Traction demand** (`traction_demand`, ``update(..., demand=)``): per wheel the duty
 applied over the period minus what the free-running motor needs at the measured speed
-(``duty - control.feedforward * w``, signed, in duty units): the torque the ground takes.
+(``duty - control.feedforward * w`` in the direction the wheel turns, duty units): the
+torque the ground takes.
 Two uses, each off unless its threshold is set (``filter.skid_steer.slip_pair_demand``,
 ``slip_low_grip_demand``; fitted on development seeds, docs/findings.md section 5b):
 
@@ -90,12 +91,18 @@ def traction_demand(
     duty: np.ndarray | None, speeds_rad_s: np.ndarray, feedforward: float
 ) -> np.ndarray | None:
     """Per wheel, the duty applied over the period beyond the free-running need at the
-    measured speed: ``duty - feedforward * w`` (signed, duty units; `feedforward` in duty
-    per rad/s, ``control.feedforward``). None when the duty is unknown or not finite."""
+    measured speed, ``duty - feedforward * w``, taken in the direction the wheel turns
+    (the duty's where it stands still): positive, the ground takes torque from the
+    wheel; negative, the ground drives it (duty units; `feedforward` in duty per rad/s,
+    ``control.feedforward``). None when the duty is unknown or not finite."""
     if duty is None:
         return None
-    d = np.asarray(duty, dtype=float) - float(feedforward) * np.asarray(speeds_rad_s, dtype=float)
-    return d if d.shape == np.shape(speeds_rad_s) and np.all(np.isfinite(d)) else None
+    u = np.asarray(duty, dtype=float)
+    w = np.asarray(speeds_rad_s, dtype=float)
+    if u.shape != w.shape or not (np.all(np.isfinite(u)) and np.all(np.isfinite(w))):
+        return None
+    sense = np.where(w != 0, np.sign(w), np.where(u < 0, -1.0, 1.0))
+    return np.asarray((u - float(feedforward) * w) * sense)
 
 
 def quantisation_variance(counts_per_rev: int, dt_s: float) -> float:

@@ -130,6 +130,12 @@ def _demand_monitor(kin: Kinematics, *, gyro: bool) -> SlipMonitor:
 def test_traction_demand_is_the_duty_beyond_the_free_running_need() -> None:
     d = traction_demand(np.array([0.6, 0.5, 0.4, 0.52974]), np.full(4, 6.54), 0.081)
     assert d == pytest.approx([0.6 - 0.081 * 6.54, 0.5 - 0.081 * 6.54, -0.12974, 0.0])
+    # driving backwards: the same torque against the ground has the same sign
+    back = traction_demand(np.array([-0.6, -0.5, -0.4, -0.52974]), np.full(4, -6.54), 0.081)
+    assert back == pytest.approx(d)
+    assert traction_demand(np.array([0.1, -0.1, 0, 0]), np.zeros(4), 0.081) == pytest.approx(
+        [0.1, 0.1, 0, 0]
+    )
     assert traction_demand(None, np.ones(4), 0.081) is None
     assert traction_demand(np.array([0.5, math.nan, 0.5, 0.5]), np.ones(4), 0.081) is None
 
