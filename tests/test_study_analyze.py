@@ -334,3 +334,27 @@ def test_goals_report_met_and_missed_by_how_much() -> None:
     assert rows["wz RMSE (rad/s)"]["met"] is False
     assert rows["wz RMSE (rad/s)"]["miss"] == pytest.approx(0.001)
     assert "NO (by 0.001)" in analyze.format_goals({"goals": analyze.goals_of(roads)})
+
+
+def test_slip_table_prints_both_labels_with_and_without_the_demand() -> None:
+    def sc(recall: float, fa: float) -> dict[str, float]:
+        return {"recall": recall, "false_alarms": fa}
+
+    roads = {
+        "grid": {
+            "slip": {
+                "gyro": False,
+                "wheel": sc(0.713, 0.0329),
+                "wheel_vs_partner": sc(0.952, 0.19),
+                "wheel_without_demand": sc(0.404, 0.0159),
+                "wheel_without_demand_vs_partner": sc(0.866, 0.0269),
+            }
+        },
+        "trial-1": {"rmse": {}},
+    }
+    lines = analyze.format_slip({"roads": roads}).splitlines()
+    assert len(lines) == 2 and "trial-1" not in lines[1]
+    assert lines[1].split() == [
+        "grid", "no", "0.713/0.0329", "0.952/0.1900", "0.404/0.0159", "0.866/0.0269"
+    ]  # fmt: skip
+    assert analyze.format_slip({"roads": {"trial-1": {}}}) == ""

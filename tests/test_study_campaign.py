@@ -232,6 +232,9 @@ def test_real_small_campaign_end_to_end_through_the_cli(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert "4/4 runs" in proc.stderr
+    # the wheel-level slip table, one row a road with the simulator's labels
+    table = proc.stdout.split("slip, wheel level")[1].splitlines()
+    assert [r.split()[0] for r in table[2:4]] == ["normal", "ice"]
     summary = json.loads((out / "summary.json").read_text())
     for road in ("normal", "ice"):
         s = summary["roads"][road]

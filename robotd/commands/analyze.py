@@ -7,7 +7,13 @@ import json
 from pathlib import Path
 
 from robotd.errors import InputError
-from robotd.study.analyze import default_out, format_goals, format_table, run_analysis
+from robotd.study.analyze import (
+    default_out,
+    format_goals,
+    format_slip,
+    format_table,
+    run_analysis,
+)
 
 
 def configure(p: argparse.ArgumentParser, name: str) -> None:
@@ -43,5 +49,8 @@ def main(args: argparse.Namespace) -> int:
         print()
         print("skid_steer against its goals (docs/findings.md section 3; period-average truth):")
         print(format_goals(doc))
+    if format_slip(doc):
+        print("\nslip, wheel level: recall/false alarms (docs/findings.md sections 5, 5b):")
+        print(format_slip(doc))
     print(f"wrote {out / 'summary.json'}" + ("" if args.no_report else f", {out / 'report.html'}"))
     return 0

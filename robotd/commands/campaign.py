@@ -32,7 +32,7 @@ def configure(p: argparse.ArgumentParser, name: str) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from robotd import config as config_mod
-    from robotd.study.analyze import format_goals, format_table
+    from robotd.study.analyze import format_goals, format_slip, format_table
 
     cfg = config_mod.load(args.config, args.set)
     roads = [r.strip() for r in str(args.roads).split(",") if r.strip()]
@@ -69,5 +69,8 @@ def main(args: argparse.Namespace) -> int:
                 "\nskid_steer against its goals (docs/findings.md section 3; period-average truth):"
             )
             print(format_goals(rec["summary"]))
+        if format_slip(rec["summary"]):
+            print("\nslip, wheel level: recall/false alarms (docs/findings.md sections 5, 5b):")
+            print(format_slip(rec["summary"]))
         print(f"report: {Path(args.out) / 'report.html'}")
     return 1 if rec["failed"] else 0

@@ -620,6 +620,33 @@ def format_goals(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_slip(doc: dict[str, Any]) -> str:
+    """Wheel-level slip scores per road (plain text): recall / false alarms against the
+    model label (`stats.model_labels`, the goals') and the partner label, with the
+    traction demand and without it (docs/findings.md sections 5 and 5b). Empty when no
+    road has them."""
+
+    def rf(d: dict[str, Any] | None) -> str:
+        if not d:
+            return "-"
+        return f"{_fmt(d.get('recall'), '.3f')}/{_fmt(d.get('false_alarms'), '.4f')}"
+
+    rows = [(road, s["slip"]) for road, s in (doc.get("roads") or {}).items() if s.get("slip")]
+    if not rows:
+        return ""
+    lines = [
+        f"{'road':<8} {'gyro':<5} {'wheel model label':<19} {'partner label':<19} "
+        f"{'no demand: model':<19} {'no demand: partner':<19}"
+    ]
+    for road, sl in rows:
+        lines.append(
+            f"{road:<8} {'yes' if sl.get('gyro') else 'no':<5} {rf(sl.get('wheel')):<19} "
+            f"{rf(sl.get('wheel_vs_partner')):<19} {rf(sl.get('wheel_without_demand')):<19} "
+            f"{rf(sl.get('wheel_without_demand_vs_partner')):<19}"
+        )
+    return "\n".join(lines)
+
+
 def summary_of(
     roads: dict[str, RoadAnalysis], elapsed_s: float, extra: dict[str, Any] | None = None
 ) -> dict[str, Any]:
