@@ -95,8 +95,9 @@ def test_with_a_gyro_the_filter_believes_it_over_wheels_that_slip() -> None:
         out = est.step(wheels, 0.1, duty, 0.0)  # ... the gyro says it does not
     assert abs(out["ukf"].mean[2]) < 0.03
     np.testing.assert_allclose(out["ukf"].mean, out["kf"].mean, atol=1e-9)
-    # without a gyro reading (NaN) the same filter follows the wheels
-    est2 = Estimator(cfg)
+    # without a gyro reading (NaN) the same filter follows the wheels (the mean
+    # correction off: this traction difference would take the right side as held back)
+    est2 = Estimator(load(overrides=[*GYRO, "filter.skid_steer.side_slip_gain_m_s=0"]))
     for _ in range(20):
         out2 = est2.step(wheels, 0.1, duty, math.nan)
     assert out2["kf"].mean[2] == pytest.approx(0.3, abs=1e-3)
