@@ -287,14 +287,14 @@ class SkidSteerConfig:
     #:       + monitor_yaw_gain m + yaw_demand_gain_m_s D) / (chi * track)
     #: Defaults fitted on simulated seeds 5000-5019 (docs/findings.md), never the reported ones.
     slip_floor_m_s: float = field(default=3.6e-5, metadata=_check(non_negative))
-    traction_gain_m_s: float = field(default=2.2e-7, metadata=_check(non_negative))
+    traction_gain_m_s: float = field(default=4.5e-5, metadata=_check(non_negative))
     traction_gain_sq_m_s: float = field(default=0.15, metadata=_check(non_negative))
-    monitor_gain: float = field(default=0.15, metadata=_check(non_negative))
+    monitor_gain: float = field(default=0.19, metadata=_check(non_negative))
     yaw_floor_rad_s: float = field(default=5.2e-5, metadata=_check(non_negative))
-    traction_yaw_gain_m_s: float = field(default=0.049, metadata=_check(non_negative))
-    traction_yaw_gain_sq_m_s: float = field(default=4.5e-5, metadata=_check(non_negative))
-    monitor_yaw_gain: float = field(default=0.091, metadata=_check(non_negative))
-    yaw_demand_gain_m_s: float = field(default=0.031, metadata=_check(non_negative))
+    traction_yaw_gain_m_s: float = field(default=0.023, metadata=_check(non_negative))
+    traction_yaw_gain_sq_m_s: float = field(default=0.096, metadata=_check(non_negative))
+    monitor_yaw_gain: float = field(default=0.073, metadata=_check(non_negative))
+    yaw_demand_gain_m_s: float = field(default=0.032, metadata=_check(non_negative))
     #: Slip monitor: flag a side when |front - rear rim speed| exceeds this many sigmas.
     slip_threshold_sigma: float = field(default=5.0, metadata=_check(positive))
     #: Mean correction from the traction demand (docs/filters.md, "The mean"). With d_i
@@ -302,17 +302,19 @@ class SkidSteerConfig:
     #: and P the smallest d_i over the last ``soft_demand_periods`` periods (every wheel
     #: has had to push that long: soft ground or a load), every rim speed is taken
     #: ``soft_slip_m_s`` * clip((P - soft_demand_onset) / soft_demand_width, 0, 1) faster
-    #: than its ground. The side whose demand exceeds the other's by dD beyond
-    #: ``side_demand_deadband`` is taken as held back: its ground faster than its wheels
-    #: by ``side_slip_gain_m_s`` (|dD| - deadband) / 2, the other side's slower by as much.
+    #: than its ground (only while every wheel drives the same way). With d_hi, d_lo the
+    #: larger and smaller side means, e = d_hi - d_lo - 2 max(0, min(d_hi, -d_lo)) is the
+    #: difference a skid turn (+k, -k) does not explain; beyond ``side_demand_deadband``
+    #: the side with d_hi is taken as held back: its ground faster than its wheels by
+    #: ``side_slip_gain_m_s`` (e - deadband) / 2, the other side's slower by as much.
     #: 0 gains = no correction. Gains fitted on simulated seeds 5000-5019 (``robotd
     #: fit-budget``), never the reported ones; onset, width and periods chosen before it.
     soft_slip_m_s: float = field(default=0.078, metadata=_check(non_negative))
     soft_demand_onset: float = field(default=0.1, metadata=_check(non_negative))
     soft_demand_width: float = field(default=0.1, metadata=_check(positive))
     soft_demand_periods: int = field(default=3, metadata=_check(positive))
-    side_slip_gain_m_s: float = field(default=0.15, metadata=_check(non_negative))
-    side_demand_deadband: float = field(default=0.3, metadata=_check(non_negative))
+    side_slip_gain_m_s: float = field(default=0.095, metadata=_check(non_negative))
+    side_demand_deadband: float = field(default=0.15, metadata=_check(non_negative))
     #: Slip monitor's wheel naming from the traction demand (duty - control.feedforward * w
     #: per wheel, duty units; robotd/slip.py). Without a gyro: a flagged side whose wheels
     #: demand more than the other side's by over this has both wheels named.

@@ -21,8 +21,9 @@ differs, each for a reason a user can check on their robot:
 - **A mean correction from the traction demand** (`SkidSteerModel.correction`): when
   every wheel has had to push well beyond its free-running need for a few periods (soft
   ground, a load), the rim speeds are taken a calibrated amount faster than the ground;
-  when one side needs much more than the other, that side is taken as held back (a wheel
-  climbing out of a hole) and its ground as faster than its wheels. Both gains are fitted
+  when one side needs much more than the other beyond what a skid turn explains, that
+  side is taken as held back (a wheel climbing out of a hole) and its ground as faster
+  than its wheels. Both gains are fitted
   on seeds the study does not report; 0 turns them off.
 
 Start-up: x0 = 0 with P0 = ``filter.initial_covariance``; the first update with the
@@ -154,20 +155,29 @@ class SkidSteerModel:
         out = np.zeros(self.n)
         if not known or duty is None:
             return out
-        if ss.soft_slip_m_s > 0 and len(self._demand_min) == self._demand_min.maxlen:
+        sense = self._sense(duty, w)
+        # every wheel driving the same way (not a spin in place, where the demand is the
+        # ground resisting the turn)
+        alike = bool(np.all(sense == sense[0]))
+        if ss.soft_slip_m_s > 0 and alike and len(self._demand_min) == self._demand_min.maxlen:
             p = min(self._demand_min)
             ramp = min(1.0, max(0.0, (p - ss.soft_demand_onset) / ss.soft_demand_width))
             # the same for every wheel (slip shared by all four moves vx, not wz), and
             # never more than the wheels' mean rim speed (the ground does not run backwards)
-            rim = float(np.mean(w * self._sense(duty, w) * self._r))
+            rim = float(np.mean(w * sense * self._r))
             out -= min(ss.soft_slip_m_s * ramp, max(0.0, rim))
         if ss.side_slip_gain_m_s > 0 and self._left.any() and self._right.any():
-            dD = float(np.mean(d[self._left]) - np.mean(d[self._right]))
-            held = math.copysign(max(0.0, abs(dD) - ss.side_demand_deadband), dD)
+            d_left, d_right = float(np.mean(d[self._left])), float(np.mean(d[self._right]))
+            hi, lo = max(d_left, d_right), min(d_left, d_right)
+            # a skid turn: one side pushes as hard as the ground drives the other, so the
+            # part of the difference that is antisymmetric is the turn, not a side held back
+            turn = max(0.0, min(hi, -lo))
+            excess = (hi - lo) - 2.0 * turn
+            held = math.copysign(max(0.0, excess - ss.side_demand_deadband), d_left - d_right)
             half = 0.5 * ss.side_slip_gain_m_s * held
             out[self._left] += half
             out[self._right] -= half
-        return out * self._sense(duty, w)
+        return out * sense
 
     def budget(self, demand: np.ndarray, slip: SlipReading) -> Budget:
         """The error budget (one sigma) from the traction demand and the slip monitor."""

@@ -143,11 +143,12 @@ def test_the_side_that_needs_more_torque_is_taken_as_held_back() -> None:
     sk = SkidSteerModel(cfg)
     w = np.full(4, 6.0)
     free = 0.081 * 6.0
-    # FL (left) climbs out of a hole: the left side needs 0.55 more than the right
+    # FL (left) climbs out of a hole: the left side needs 0.55 more than the right, whose
+    # wheels the ground drives a little (-0.05); that much of the difference is a turn's
     duty = np.array([free + 0.7, free - 0.05, free - 0.05, free + 0.3])  # FL, FR, RR, RL
     rims = _rims(sk, duty, w, 1)
-    dD = 0.5 - (-0.05)
-    half = 0.5 * ss.side_slip_gain_m_s * (dD - ss.side_demand_deadband)
+    excess = 0.5 - (-0.05) - 2 * 0.05
+    half = 0.5 * ss.side_slip_gain_m_s * (excess - ss.side_demand_deadband)
     np.testing.assert_allclose(rims, 0.198 + np.array([half, -half, -half, half]))
     # so the estimate turns less to the left than the raw wheels say (wz > 0 is left)
     wz = np.linalg.pinv(sk.H_wheels[:, [0, 2]])[1] @ (rims / sk._r)
@@ -155,6 +156,18 @@ def test_the_side_that_needs_more_torque_is_taken_as_held_back() -> None:
     # inside the deadband nothing moves
     small = np.array([free + 0.1, free, free, free + 0.1])
     np.testing.assert_allclose(_rims(sk, small, w, 1), 0.198)
+    # a deliberate skid turn to the right: the left (outer) side pushes as hard as the
+    # ground drives the right (inner) one; that is the turn H with chi describes, no slip
+    turn = np.array([free + 0.3, free - 0.3, free - 0.3, free + 0.3])
+    np.testing.assert_allclose(_rims(sk, turn, w, 1), 0.198)
+
+
+def test_a_spin_in_place_takes_no_shared_slip_off() -> None:
+    cfg = load(overrides=[*SKID, *SOFT, "filter.skid_steer.side_slip_gain_m_s=0"])
+    sk = SkidSteerModel(cfg)
+    w = np.array([-2.0, 2.0, 2.0, -2.0])  # left back, right forward: every wheel pushes
+    duty = np.array([-0.6, 0.6, 0.6, -0.6])  # ... against the ground's turning resistance
+    np.testing.assert_allclose(_rims(sk, duty, w, 5), w * 0.033)
 
 
 def test_the_mean_correction_leaves_the_normal_road_alone_and_fixes_sand_and_grid() -> None:
