@@ -141,27 +141,18 @@ _CLOSED_K = 4
 
 
 def _closed_cholesky(A: np.ndarray) -> np.ndarray:
-    """Cholesky-Banachiewicz over a stack (..., k, k), reading the lower triangle only.
+    """Cholesky-Banachiewicz over a stack (..., k, k), reading the lower triangle only:
+    `_cholesky_rows` on the stack turned entry-major (one contiguous pass over the runs
+    per entry and term) and back.
 
     A matrix that is not positive definite gets a NaN, infinite or zero pivot, which
     reaches the last one; `_factor` rejects it. The floating-point errors that produces
     are expected here, so they are silenced for this block only (no warnings filter).
     """
     k = A.shape[-1]
-    L = np.zeros(A.shape)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for j in range(k):
-            s = A[..., j, j]
-            for p in range(j):
-                s = s - L[..., j, p] * L[..., j, p]
-            d = np.sqrt(s)
-            L[..., j, j] = d
-            for i in range(j + 1, k):
-                t = A[..., i, j]
-                for p in range(j):
-                    t = t - L[..., i, p] * L[..., j, p]
-                L[..., i, j] = t / d
-    return L
+        L = _cholesky_rows(_entry_major(A.reshape(-1, k, k)))
+    return np.ascontiguousarray(L.transpose(2, 0, 1)).reshape(A.shape)
 
 
 _FILLED: dict[tuple[int, float], np.ndarray] = {}
