@@ -388,11 +388,11 @@ def _block_factor(
     last = np.concatenate([Ls[-1, -1], Lp[-1, -1]])
     if not ((last > 0) & (last < np.inf)).all():
         return None
-    back = (2, 0, 1)
+    back = (2, 0, 1)  # Ls, X and Lp as views (read a few times), C contiguous (kept)
     return (
-        np.ascontiguousarray(Ls.transpose(back)).reshape(S.shape),
-        np.ascontiguousarray(X.transpose(2, 1, 0)).reshape(*lead, n + 1, m),
-        np.ascontiguousarray(Lp.transpose(back)).reshape(*lead, n, n),
+        Ls.transpose(back).reshape(S.shape),
+        X.transpose(2, 1, 0).reshape(*lead, n + 1, m),
+        Lp.transpose(back).reshape(*lead, n, n),
         np.ascontiguousarray(C.transpose(back)).reshape(*lead, n, n),
     )
 
