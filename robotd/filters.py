@@ -13,15 +13,18 @@ at once (`batch_kf`, `batch_ukf`). ``P`` may keep a shorter leading shape than `
 (one covariance shared by every run) for as long as nothing makes the runs differ.
 
 Both filters reduce a step to the same two pieces: a prediction of (x, P), and the joint
-covariance of (z, x) under that prediction, [[S, Pxz^T], [Pxz, P]]; `_correct` then does
-the measurement update for both. The numerical guards live in `_Filter.predict`,
-`_correct` and `cholesky` only:
+covariance of (z, x) under that prediction, [[S, Pxz^T], [Pxz, P]] (``_joint`` hands S
+and Pxz); `_correct` then does the measurement update for both, from one Cholesky
+factorisation of that joint covariance bordered by the innovation (`_factor_joint`:
+one LAPACK call online, block by block in closed form over a stack of runs). The
+numerical guards live in `_Filter.predict`, `_correct` and `cholesky` only:
 
 - ``dt <= 0`` (or NaN) predicts nothing, per run;
 - a non-finite z never enters the state: that run's update is skipped and flagged;
 - optional chi-square gating on NIS (off by default) rejects a measurement, flagged;
-- P is symmetrised after every predict and update, and the posterior is the Cholesky
-  factor of the Schur complement (positive semi-definite by construction, see `_correct`);
+- P is made exactly symmetric (its lower triangle mirrored) after every predict and
+  update, and the posterior is the Schur complement P - K S K^T whose Cholesky factor
+  exists (positive definite, see `_correct`);
 - a covariance that Cholesky cannot factor is repaired (eigenvalues clipped, counted in
   ``recoveries``), or a `FilterError` says which matrix failed.
 """
@@ -151,7 +154,7 @@ def _closed_cholesky(A: np.ndarray) -> np.ndarray:
     """
     k = A.shape[-1]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        L = _cholesky_rows(_entry_major(A.reshape(-1, k, k)))
+        L = _cholesky_rows(A.reshape(-1, k, k).transpose(1, 2, 0))
     return np.ascontiguousarray(L.transpose(2, 0, 1)).reshape(A.shape)
 
 
@@ -327,12 +330,6 @@ def _bordered(
     return J
 
 
-def _entry_major(A: np.ndarray) -> np.ndarray:
-    """A stack (runs, a, b) as (a, b, runs), contiguous: each entry one contiguous row
-    of the runs, so that an elementwise operation on an entry is one pass over a row."""
-    return np.ascontiguousarray(A.transpose(1, 2, 0))
-
-
 def _cholesky_rows(A: np.ndarray) -> np.ndarray:
     """Cholesky-Banachiewicz of matrices stored entry-major, A (k, k, runs) -> L (k, k,
     runs), reading the lower triangle only; a NaN, infinite or zero pivot reaches the
@@ -360,18 +357,19 @@ def _block_factor(
     X = [Pxz; y^T] Ls^-T by forward substitution, the Schur complement C = P - A A^T
     (A = X's first n rows; P - K S K^T) and Lp = chol(C). C is the posterior (positive
     definite, as Lp exists). The same factor as LAPACK's of the bordered matrix
-    (`_bordered`) without forming it. The work is done entry-major (`_entry_major`: one
-    contiguous pass over the runs per entry and term) and the results turned back. None
+    (`_bordered`) without forming it. The work is done entry-major (the stack seen as
+    (a, b, runs): one pass over the runs per entry and term) and the results handed back
+    as views in the stack's layout. None
     when a pivot of Ls or Lp is not positive and finite (the caller then takes the
     guarded path)."""
     m, n = S.shape[-1], P.shape[-1]
     lead = S.shape[:-2]
-    St = _entry_major(S.reshape(-1, m, m))
+    St = S.reshape(-1, m, m).transpose(1, 2, 0)  # entry-major views: each entry read once
     runs = St.shape[2]
     Bt = np.empty((m, n + 1, runs))  # column i of [Pxz; y^T], entry-major
     Bt[:, :n] = np.broadcast_to(Pxz, (*lead, n, m)).reshape(runs, n, m).transpose(2, 1, 0)
     Bt[:, n] = y.reshape(runs, m).T
-    Pt = _entry_major(np.broadcast_to(P, (*lead, n, n)).reshape(runs, n, n))
+    Pt = np.broadcast_to(P, (*lead, n, n)).reshape(runs, n, n).transpose(1, 2, 0)
     X = np.empty(Bt.shape)
     C = np.empty(Pt.shape)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -437,10 +435,10 @@ def _correct(
 ) -> _Posterior:
     """The measurement update of both filters (eqs. 26-28), with its guards.
 
-    Inputs: the prediction x (..., n), P (..., n, n); the innovation y = z - z_pred
-    (..., m); ``J``, the joint covariance of (z, x) under the prediction, [[S, Pxz^T],
-    [Pxz, P]] (S with R) in a bordered matrix (below) whose y row is left to fill here;
-    chol(P) when known (``L_prior``).
+    Inputs: the prediction x (..., n), P (..., n, n); S (..., m, m) (with R) and Pxz
+    (..., n, m), which with P make the joint covariance of (z, x) under the prediction,
+    J = [[S, Pxz^T], [Pxz, P]]; the innovation y = z - z_pred (..., m); chol(P) when
+    known (``L_prior``).
 
     One Cholesky factorisation of J, bordered by the innovation y = z - zp,
     [[S, Pxz^T, y], [Pxz, P, 0], [y^T, 0, b]] = L L^T, gives every factor at once:
@@ -450,7 +448,8 @@ def _correct(
     (K = A Ls^-1 itself is formed only when read). The corner b only has to keep the last
     entry positive; nothing else depends on it. The posterior Lp Lp^T is positive
     semi-definite by construction, which is what the Joseph form secures in the textbook
-    KF; unlike the Joseph form it costs no extra products.
+    KF; unlike the Joseph form it costs no extra products. `_factor_joint` does it with one
+    LAPACK call for one matrix and block by block over a stack (the same factor).
 
     When J is shared by runs with different y (the KF's covariance does not depend on the
     data), the border is an identity block instead, [[S, Pxz^T, I], [Pxz, P, 0],
