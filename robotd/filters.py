@@ -941,7 +941,9 @@ def _run_batch(
     gated = np.zeros((steps, runs), dtype=bool)
     skipped = np.zeros((steps, runs), dtype=bool)
     Q = flt.Q
-    zk = zs.swapaxes(0, 1)
+    # step-major copies of the inputs: each step reads contiguous rows
+    zk = np.ascontiguousarray(zs.swapaxes(0, 1))
+    dts, scales = np.ascontiguousarray(dts), np.ascontiguousarray(scales)
     for k in range(steps):
         dt, s = dts[k], scales[k]
         # Q times each run's scale, on Q flattened (see `_plus_noise`)
