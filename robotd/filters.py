@@ -418,9 +418,11 @@ def _factor_joint(
             return (*got, 0)
     k = m + n
     L, repaired = cholesky(_bordered(S, Pxz, P, y, shared), name, core=k)
+    if L.ndim == 2:
+        Lp = L[m:k, m:k]
+        return L[:m, :m], L[m:, :m], Lp, symmetrise(Lp.dot(Lp.T)), repaired
     Lp = L[..., m:k, m:k]
-    P_post = symmetrise(Lp.dot(Lp.T) if Lp.ndim == 2 else Lp @ _T(Lp))
-    return L[..., :m, :m], L[..., m:, :m], Lp, P_post, repaired
+    return L[..., :m, :m], L[..., m:, :m], Lp, symmetrise(Lp @ _T(Lp)), repaired
 
 
 def _correct(
@@ -466,8 +468,11 @@ def _correct(
         y = np.where(finite[..., None], y, 0.0)
     shared = S.ndim - 2 < y.ndim - 1  # one S for runs with different y
     Ls, X, Lp, P_post, repaired = _factor_joint(S, Pxz, P, y, shared, name)
-    A = X[..., :n, :]
-    e = _vecmat(y, X[..., n:, :]) if shared else X[..., n, :]  # Ls^-1 y
+    if X.ndim == 2 and not shared:
+        A, e = X[:n], X[n]
+    else:
+        A = X[..., :n, :]
+        e = _vecmat(y, X[..., n:, :]) if shared else X[..., n, :]  # Ls^-1 y
     ones = _filled(m, 1.0)
     nis = (e * e).dot(ones)
     loglik = -0.5 * (nis + m * LOG_2PI) - np.log(Ls.diagonal(0, -2, -1)).dot(ones)
@@ -672,9 +677,13 @@ class KalmanFilter(_Filter):
         if c is None or c[0] is not H:
             M = np.hstack([np.kron(H, H).T, np.kron(np.eye(n), H).T])  # (n n, m m + n m)
             c = self._products = (H, np.ascontiguousarray(H.T), np.ascontiguousarray(M))
+        mm = m * m
+        if P.ndim == 2:
+            v = P.reshape(n * n).dot(c[2])
+            return v[:mm].reshape(m, m) + R, v[mm:].reshape(n, m), self.x.dot(c[1])
         v = P.reshape(*plead, n * n).dot(c[2])
-        S = _plus_noise(v[..., : m * m].reshape(*plead, m, m), R)
-        return S, v[..., m * m :].reshape(*plead, n, m), self.x.dot(c[1])
+        S = _plus_noise(v[..., :mm].reshape(*plead, m, m), R)
+        return S, v[..., mm:].reshape(*plead, n, m), self.x.dot(c[1])
 
     def update(self, z: Any, R: Any = None, H: Any = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``H``: this step's model); the posterior."""
