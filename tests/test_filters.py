@@ -634,3 +634,26 @@ def test_block_factor_of_a_stack_equals_lapack_on_the_bordered_matrix_and_keeps_
     kf.P[7] = np.nan
     with pytest.raises(FilterError, match="KF covariance is not finite"):
         kf.update_runs(np.stack([z] * runs))
+
+
+@pytest.mark.parametrize("kind", ["kf", "ukf"])
+def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(kind: str) -> None:
+    """20 runs sharing P but each with its own R: S per run, P and (KF) Pxz broadcast into
+    the block factorisation; each run equals an online filter with its R."""
+    rng = np.random.default_rng(13)
+    runs = 20
+    Rs = np.stack([np.diag(rng.uniform(0.1, 2.0, 4)) for _ in range(runs)])
+    zs = 6.54 + rng.normal(scale=0.5, size=(6, runs, 4))
+    flt = paper_kf() if kind == "kf" else paper_ukf()
+    flt.x = np.zeros((runs, 3))  # P stays one (3, 3) until the first update
+    singles = [paper_kf() if kind == "kf" else paper_ukf() for _ in range(runs)]
+    for z in zs:
+        flt.predict(0.1)
+        got = flt.update_runs(z, R=Rs)
+        for j, one in enumerate(singles):
+            one.predict(0.1)
+            e = one.update(z[j], R=Rs[j])
+            np.testing.assert_allclose(got.mean[j], e.mean, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got.cov[j], e.cov, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(float(got.nis[j]), e.nis, rtol=1e-11, atol=1e-12)
+    assert flt.recoveries == 0
