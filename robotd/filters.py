@@ -13,15 +13,18 @@ at once (`batch_kf`, `batch_ukf`). ``P`` may keep a shorter leading shape than `
 (one covariance shared by every run) for as long as nothing makes the runs differ.
 
 Both filters reduce a step to the same two pieces: a prediction of (x, P), and the joint
-covariance of (z, x) under that prediction, [[S, Pxz^T], [Pxz, P]]; `_correct` then does
-the measurement update for both. The numerical guards live in `_Filter.predict`,
-`_correct` and `cholesky` only:
+covariance of (z, x) under that prediction, [[S, Pxz^T], [Pxz, P]] (``_joint`` hands S
+and Pxz); `_correct` then does the measurement update for both, from one Cholesky
+factorisation of that joint covariance bordered by the innovation (`_factor_joint`:
+one LAPACK call online, block by block in closed form over a stack of runs). The
+numerical guards live in `_Filter.predict`, `_correct` and `cholesky` only:
 
 - ``dt <= 0`` (or NaN) predicts nothing, per run;
 - a non-finite z never enters the state: that run's update is skipped and flagged;
 - optional chi-square gating on NIS (off by default) rejects a measurement, flagged;
-- P is symmetrised after every predict and update, and the posterior is the Cholesky
-  factor of the Schur complement (positive semi-definite by construction, see `_correct`);
+- P is made exactly symmetric (its lower triangle mirrored) after every predict and
+  update, and the posterior is the Schur complement P - K S K^T whose Cholesky factor
+  exists (positive definite, see `_correct`);
 - a covariance that Cholesky cannot factor is repaired (eigenvalues clipped, counted in
   ``recoveries``), or a `FilterError` says which matrix failed.
 """
@@ -141,27 +144,18 @@ _CLOSED_K = 4
 
 
 def _closed_cholesky(A: np.ndarray) -> np.ndarray:
-    """Cholesky-Banachiewicz over a stack (..., k, k), reading the lower triangle only.
+    """Cholesky-Banachiewicz over a stack (..., k, k), reading the lower triangle only:
+    `_cholesky_rows` on the stack turned entry-major (one contiguous pass over the runs
+    per entry and term) and back.
 
     A matrix that is not positive definite gets a NaN, infinite or zero pivot, which
     reaches the last one; `_factor` rejects it. The floating-point errors that produces
     are expected here, so they are silenced for this block only (no warnings filter).
     """
     k = A.shape[-1]
-    L = np.zeros(A.shape)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        for j in range(k):
-            s = A[..., j, j]
-            for p in range(j):
-                s = s - L[..., j, p] * L[..., j, p]
-            d = np.sqrt(s)
-            L[..., j, j] = d
-            for i in range(j + 1, k):
-                t = A[..., i, j]
-                for p in range(j):
-                    t = t - L[..., i, p] * L[..., j, p]
-                L[..., i, j] = t / d
-    return L
+        L = _cholesky_rows(A.reshape(-1, k, k).transpose(1, 2, 0))
+    return np.ascontiguousarray(L.transpose(2, 0, 1)).reshape(A.shape)
 
 
 _FILLED: dict[tuple[int, float], np.ndarray] = {}
@@ -336,12 +330,6 @@ def _bordered(
     return J
 
 
-def _entry_major(A: np.ndarray) -> np.ndarray:
-    """A stack (runs, a, b) as (a, b, runs), contiguous: each entry one contiguous row
-    of the runs, so that an elementwise operation on an entry is one pass over a row."""
-    return np.ascontiguousarray(A.transpose(1, 2, 0))
-
-
 def _cholesky_rows(A: np.ndarray) -> np.ndarray:
     """Cholesky-Banachiewicz of matrices stored entry-major, A (k, k, runs) -> L (k, k,
     runs), reading the lower triangle only; a NaN, infinite or zero pivot reaches the
@@ -369,18 +357,19 @@ def _block_factor(
     X = [Pxz; y^T] Ls^-T by forward substitution, the Schur complement C = P - A A^T
     (A = X's first n rows; P - K S K^T) and Lp = chol(C). C is the posterior (positive
     definite, as Lp exists). The same factor as LAPACK's of the bordered matrix
-    (`_bordered`) without forming it. The work is done entry-major (`_entry_major`: one
-    contiguous pass over the runs per entry and term) and the results turned back. None
+    (`_bordered`) without forming it. The work is done entry-major (the stack seen as
+    (a, b, runs): one pass over the runs per entry and term) and the results handed back
+    as views in the stack's layout. None
     when a pivot of Ls or Lp is not positive and finite (the caller then takes the
     guarded path)."""
     m, n = S.shape[-1], P.shape[-1]
     lead = S.shape[:-2]
-    St = _entry_major(S.reshape(-1, m, m))
+    St = S.reshape(-1, m, m).transpose(1, 2, 0)  # entry-major views: each entry read once
     runs = St.shape[2]
     Bt = np.empty((m, n + 1, runs))  # column i of [Pxz; y^T], entry-major
     Bt[:, :n] = np.broadcast_to(Pxz, (*lead, n, m)).reshape(runs, n, m).transpose(2, 1, 0)
     Bt[:, n] = y.reshape(runs, m).T
-    Pt = _entry_major(np.broadcast_to(P, (*lead, n, n)).reshape(runs, n, n))
+    Pt = np.broadcast_to(P, (*lead, n, n)).reshape(runs, n, n).transpose(1, 2, 0)
     X = np.empty(Bt.shape)
     C = np.empty(Pt.shape)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -397,11 +386,11 @@ def _block_factor(
     last = np.concatenate([Ls[-1, -1], Lp[-1, -1]])
     if not ((last > 0) & (last < np.inf)).all():
         return None
-    back = (2, 0, 1)
+    back = (2, 0, 1)  # Ls, X and Lp as views (read a few times), C contiguous (kept)
     return (
-        np.ascontiguousarray(Ls.transpose(back)).reshape(S.shape),
-        np.ascontiguousarray(X.transpose(2, 1, 0)).reshape(*lead, n + 1, m),
-        np.ascontiguousarray(Lp.transpose(back)).reshape(*lead, n, n),
+        Ls.transpose(back).reshape(S.shape),
+        X.transpose(2, 1, 0).reshape(*lead, n + 1, m),
+        Lp.transpose(back).reshape(*lead, n, n),
         np.ascontiguousarray(C.transpose(back)).reshape(*lead, n, n),
     )
 
@@ -429,9 +418,11 @@ def _factor_joint(
             return (*got, 0)
     k = m + n
     L, repaired = cholesky(_bordered(S, Pxz, P, y, shared), name, core=k)
+    if L.ndim == 2:
+        Lp = L[m:k, m:k]
+        return L[:m, :m], L[m:, :m], Lp, symmetrise(Lp.dot(Lp.T)), repaired
     Lp = L[..., m:k, m:k]
-    P_post = symmetrise(Lp.dot(Lp.T) if Lp.ndim == 2 else Lp @ _T(Lp))
-    return L[..., :m, :m], L[..., m:, :m], Lp, P_post, repaired
+    return L[..., :m, :m], L[..., m:, :m], Lp, symmetrise(Lp @ _T(Lp)), repaired
 
 
 def _correct(
@@ -446,10 +437,10 @@ def _correct(
 ) -> _Posterior:
     """The measurement update of both filters (eqs. 26-28), with its guards.
 
-    Inputs: the prediction x (..., n), P (..., n, n); the innovation y = z - z_pred
-    (..., m); ``J``, the joint covariance of (z, x) under the prediction, [[S, Pxz^T],
-    [Pxz, P]] (S with R) in a bordered matrix (below) whose y row is left to fill here;
-    chol(P) when known (``L_prior``).
+    Inputs: the prediction x (..., n), P (..., n, n); S (..., m, m) (with R) and Pxz
+    (..., n, m), which with P make the joint covariance of (z, x) under the prediction,
+    J = [[S, Pxz^T], [Pxz, P]]; the innovation y = z - z_pred (..., m); chol(P) when
+    known (``L_prior``).
 
     One Cholesky factorisation of J, bordered by the innovation y = z - zp,
     [[S, Pxz^T, y], [Pxz, P, 0], [y^T, 0, b]] = L L^T, gives every factor at once:
@@ -459,7 +450,8 @@ def _correct(
     (K = A Ls^-1 itself is formed only when read). The corner b only has to keep the last
     entry positive; nothing else depends on it. The posterior Lp Lp^T is positive
     semi-definite by construction, which is what the Joseph form secures in the textbook
-    KF; unlike the Joseph form it costs no extra products.
+    KF; unlike the Joseph form it costs no extra products. `_factor_joint` does it with one
+    LAPACK call for one matrix and block by block over a stack (the same factor).
 
     When J is shared by runs with different y (the KF's covariance does not depend on the
     data), the border is an identity block instead, [[S, Pxz^T, I], [Pxz, P, 0],
@@ -476,8 +468,11 @@ def _correct(
         y = np.where(finite[..., None], y, 0.0)
     shared = S.ndim - 2 < y.ndim - 1  # one S for runs with different y
     Ls, X, Lp, P_post, repaired = _factor_joint(S, Pxz, P, y, shared, name)
-    A = X[..., :n, :]
-    e = _vecmat(y, X[..., n:, :]) if shared else X[..., n, :]  # Ls^-1 y
+    if X.ndim == 2 and not shared:
+        A, e = X[:n], X[n]
+    else:
+        A = X[..., :n, :]
+        e = _vecmat(y, X[..., n:, :]) if shared else X[..., n, :]  # Ls^-1 y
     ones = _filled(m, 1.0)
     nis = (e * e).dot(ones)
     loglik = -0.5 * (nis + m * LOG_2PI) - np.log(Ls.diagonal(0, -2, -1)).dot(ones)
@@ -682,9 +677,13 @@ class KalmanFilter(_Filter):
         if c is None or c[0] is not H:
             M = np.hstack([np.kron(H, H).T, np.kron(np.eye(n), H).T])  # (n n, m m + n m)
             c = self._products = (H, np.ascontiguousarray(H.T), np.ascontiguousarray(M))
+        mm = m * m
+        if P.ndim == 2:
+            v = P.reshape(n * n).dot(c[2])
+            return v[:mm].reshape(m, m) + R, v[mm:].reshape(n, m), self.x.dot(c[1])
         v = P.reshape(*plead, n * n).dot(c[2])
-        S = _plus_noise(v[..., : m * m].reshape(*plead, m, m), R)
-        return S, v[..., m * m :].reshape(*plead, n, m), self.x.dot(c[1])
+        S = _plus_noise(v[..., :mm].reshape(*plead, m, m), R)
+        return S, v[..., mm:].reshape(*plead, n, m), self.x.dot(c[1])
 
     def update(self, z: Any, R: Any = None, H: Any = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``H``: this step's model); the posterior."""
@@ -951,7 +950,9 @@ def _run_batch(
     gated = np.zeros((steps, runs), dtype=bool)
     skipped = np.zeros((steps, runs), dtype=bool)
     Q = flt.Q
-    zk = zs.swapaxes(0, 1)
+    # step-major copies of the inputs: each step reads contiguous rows
+    zk = np.ascontiguousarray(zs.swapaxes(0, 1))
+    dts, scales = np.ascontiguousarray(dts), np.ascontiguousarray(scales)
     for k in range(steps):
         dt, s = dts[k], scales[k]
         # Q times each run's scale, on Q flattened (see `_plus_noise`)
