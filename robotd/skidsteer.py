@@ -41,7 +41,13 @@ import numpy as np
 
 from robotd.config import Config, matrix
 from robotd.kinematics import Kinematics, track_factor
-from robotd.slip import SlipMonitor, SlipReading, quantisation_variance
+from robotd.slip import (
+    SlipMonitor,
+    SlipReading,
+    drive_sense,
+    quantisation_variance,
+    traction_demand,
+)
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,8 @@ class SkidSteerModel:
             wheel_noise_rad_s=ss.wheel_noise_rad_s,
             H=self.H_wheels,
             gyro_variance=cfg.gyro.params().variance,
+            pair_demand=ss.slip_pair_demand,
+            low_grip_demand=ss.slip_low_grip_demand,
         )
         self.r_m = float(np.mean([w.r_m for w in self.kin.wheels]))
         y = np.array([w.l_m * math.sin(w.alpha_rad) for w in self.kin.wheels])
@@ -112,32 +120,16 @@ class SkidSteerModel:
         d[-1] = self.vy_sigma(slip) ** 2
         return np.diag(d)
 
+    def demand(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
+        """Per wheel the period's signed traction demand (`robotd.slip.traction_demand`:
+        duty - feedforward * w in the direction the motor drives; positive, the ground
+        resists the motor; negative, the ground drives the wheel), nan where unknown."""
+        d = traction_demand(duty, np.asarray(speeds_rad_s, dtype=float), self.feedforward)
+        return np.full(self.n, np.nan) if d is None else d
+
     def traction_demand(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
-        """Per wheel: duty beyond the free-running need, |duty - feedforward * w| (0 if unknown)."""
-        if duty is None:
-            return np.zeros(self.n)
-        d = np.asarray(duty, dtype=float)
-        w = np.asarray(speeds_rad_s, dtype=float)
-        out = np.abs(d - self.feedforward * w)
-        return np.where(np.isfinite(out), out, 0.0)
-
-    def _sense(self, duty: np.ndarray, speeds_rad_s: np.ndarray) -> np.ndarray:
-        """Per wheel: +1 or -1, the direction its motor drives (the duty's sign; the
-        speed's while the duty is 0)."""
-        d = np.nan_to_num(np.asarray(duty, dtype=float))
-        w = np.nan_to_num(np.asarray(speeds_rad_s, dtype=float))
-        return np.where(d != 0, np.sign(d), np.where(w < 0, -1.0, 1.0))
-
-    def signed_demand(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
-        """Per wheel: duty - feedforward * w in the direction the motor drives, nan where
-        unknown. Positive: the ground takes torque from the wheel; negative: the ground
-        drives the wheel."""
-        if duty is None:
-            return np.full(self.n, np.nan)
-        d = np.asarray(duty, dtype=float)
-        w = np.asarray(speeds_rad_s, dtype=float)
-        out = (d - self.feedforward * w) * self._sense(d, w)
-        return np.where(np.isfinite(out), out, np.nan)
+        """Per wheel |`demand`|, 0 where unknown: the error budget's D (duty units)."""
+        return np.nan_to_num(np.abs(self.demand(duty, speeds_rad_s)))
 
     def correction(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
         """Per wheel (m/s, rim-speed sign): the ground speed minus the rim speed this
@@ -149,13 +141,13 @@ class SkidSteerModel:
         """
         ss = self.settings
         w = np.asarray(speeds_rad_s, dtype=float)
-        d = self.signed_demand(duty, w)
+        d = self.demand(duty, w)
         known = bool(np.all(np.isfinite(d))) and bool(np.all(np.isfinite(w)))
         self._demand_min.append(float(np.min(d)) if known else -math.inf)
         out = np.zeros(self.n)
         if not known or duty is None:
             return out
-        sense = self._sense(duty, w)
+        sense = drive_sense(duty, w)
         # every wheel driving the same way (not a spin in place, where the demand is the
         # ground resisting the turn)
         alike = bool(np.all(sense == sense[0]))
@@ -229,7 +221,7 @@ class SkidSteerModel:
         sees the measured speeds.
         """
         w = np.asarray(speeds_rad_s, dtype=float)
-        slip = self.monitor.update(w, dt_s, gyro_rad_s)
+        slip = self.monitor.update(w, dt_s, gyro_rad_s, demand=self.demand(duty, w))
         return np.append(w + self.correction(duty, w) / self._r, 0.0), slip
 
     def with_gyro(

@@ -35,7 +35,7 @@ What it cannot see (by construction, not tuning):
 
 **Traction demand** (`traction_demand`, ``update(..., demand=)``): per wheel the duty
 applied over the period minus what the free-running motor needs at the measured speed
-(``duty - control.feedforward * w`` in the direction the wheel turns, duty units): the
+(``duty - control.feedforward * w`` in the direction the motor drives, duty units): the
 torque the ground takes.
 Two uses, each off unless its threshold is set (``filter.skid_steer.slip_pair_demand``,
 ``slip_low_grip_demand``; fitted on development seeds, docs/findings.md section 5b):
@@ -87,22 +87,30 @@ class SlipReading:
         return float(m.max()) if m.size else 0.0
 
 
+def drive_sense(duty: np.ndarray, speeds_rad_s: np.ndarray) -> np.ndarray:
+    """Per wheel +1 or -1: the direction its motor drives (the duty's sign; the speed's
+    while the duty is 0, forward while both are)."""
+    u = np.nan_to_num(np.asarray(duty, dtype=float))
+    w = np.nan_to_num(np.asarray(speeds_rad_s, dtype=float))
+    return np.where(u != 0, np.sign(u), np.where(w < 0, -1.0, 1.0))
+
+
 def traction_demand(
     duty: np.ndarray | None, speeds_rad_s: np.ndarray, feedforward: float
 ) -> np.ndarray | None:
     """Per wheel, the duty applied over the period beyond the free-running need at the
-    measured speed, ``duty - feedforward * w``, taken in the direction the wheel turns
-    (the duty's where it stands still): positive, the ground takes torque from the
-    wheel; negative, the ground drives it (duty units; `feedforward` in duty per rad/s,
-    ``control.feedforward``). None when the duty is unknown or not finite."""
+    measured speed, ``duty - feedforward * w``, taken in the direction the motor drives
+    (`drive_sense`): positive, the ground resists the motor; negative, the ground drives
+    the wheel along (duty units; `feedforward` in duty per rad/s, ``control.feedforward``).
+    A wheel forced backwards against a full forward duty demands more than the duty, not
+    less. None when the duty is unknown or not finite."""
     if duty is None:
         return None
     u = np.asarray(duty, dtype=float)
     w = np.asarray(speeds_rad_s, dtype=float)
     if u.shape != w.shape or not (np.all(np.isfinite(u)) and np.all(np.isfinite(w))):
         return None
-    sense = np.where(w != 0, np.sign(w), np.where(u < 0, -1.0, 1.0))
-    return np.asarray((u - float(feedforward) * w) * sense)
+    return np.asarray((u - float(feedforward) * w) * drive_sense(u, w))
 
 
 def quantisation_variance(counts_per_rev: int, dt_s: float) -> float:

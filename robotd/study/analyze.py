@@ -30,6 +30,7 @@ import numpy as np
 from robotd import odometry
 from robotd.errors import InputError, RobotdError, file_problem
 from robotd.runs import RunRecord, complete_steps, load_npz
+from robotd.skidsteer import SkidSteerModel
 from robotd.slip import SlipMonitor, traction_demand
 from robotd.study.stats import (
     OBSERVABLE,
@@ -426,23 +427,11 @@ def _chi(run: RunRecord) -> float:
 
 
 def _monitor(run: RunRecord) -> SlipMonitor:
-    """A slip monitor with the run's settings."""
+    """The skid_steer model's slip monitor with the run's settings (the daemon's)."""
     from robotd import config as config_mod
-    from robotd.kinematics import track_factor
 
     cfg = config_mod.replace(_run_config(run), ["filter.model=skid_steer"])
-    ss = cfg.filter.skid_steer
-    kin = run_kinematics(run)
-    return SlipMonitor(
-        kin,
-        cfg.encoders.counts_per_rev,
-        threshold_sigma=ss.slip_threshold_sigma,
-        wheel_noise_rad_s=ss.wheel_noise_rad_s,
-        H=kin.skid_H(track_factor(cfg)),
-        gyro_variance=cfg.gyro.params().variance,
-        pair_demand=ss.slip_pair_demand,
-        low_grip_demand=ss.slip_low_grip_demand,
-    )
+    return SkidSteerModel(cfg, run_kinematics(run)).monitor
 
 
 def fill_estimates(run: RunRecord, kinds: Sequence[str] = COV_KINDS) -> RunRecord:
