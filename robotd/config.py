@@ -317,8 +317,8 @@ class SkidSteerConfig:
     side_demand_deadband: float = field(default=0.15, metadata=_check(non_negative))
     #: Slip monitor's wheel naming from the traction demand (duty - control.feedforward * w
     #: per wheel, duty units; robotd/slip.py). Without a gyro: a flagged side whose wheels
-    #: demand more than the other side's by over this has both wheels named.
-    slip_pair_demand: float = field(default=0.4, metadata=_check(non_negative))
+    #: demand more than the other side's by over this has both wheels named. null: off.
+    slip_pair_demand: float | None = field(default=0.4, metadata=_check(non_negative))
     #: With a gyro: while no wheel's |traction demand| reaches this (low grip), wheels are
     #: tested against the median of the four instead of the others' consensus. 0: never.
     #: Both fitted on campaign seed 77 (docs/findings.md, section 5b).
@@ -333,7 +333,7 @@ class FilterConfig:
     compare: tuple[str, ...] = ("kf",)
     #: ``paper`` (eqs. 16-17, Q/R/P0 below: repeats the paper's study bit for bit) or
     #: ``skid_steer`` (chi in H, R from the encoders, vy pseudo-measurement, slip budget).
-    model: str = field(default="paper", metadata=_check(one_of(FILTER_MODELS)))
+    model: str = field(default="skid_steer", metadata=_check(one_of(FILTER_MODELS)))
     skid_steer: SkidSteerConfig = field(default_factory=SkidSteerConfig)
     initial_covariance: MatrixSpec = 5.0
     #: Q per step at the nominal rate; the daemon scales it by measured dt / nominal dt.

@@ -21,7 +21,7 @@ def data(runs: int, steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_estimator_builds_the_paper_model() -> None:
-    cfg = load()
+    cfg = load(None, ["filter.model=paper"])
     est = Estimator(cfg)
     assert est.kinds == ("ukf", "kf")
     kf = est.filters["kf"]
@@ -34,7 +34,16 @@ def test_estimator_builds_the_paper_model() -> None:
 
 
 def test_q_scales_with_measured_dt_and_no_predict_when_dt_not_positive() -> None:
-    cfg = from_dict({"filter": {"kind": "kf", "compare": [], "process_noise": [0.1, 0.2, 0.3]}})
+    cfg = from_dict(
+        {
+            "filter": {
+                "model": "paper",
+                "kind": "kf",
+                "compare": [],
+                "process_noise": [0.1, 0.2, 0.3],
+            }
+        }
+    )
     est = Estimator(cfg)
     assert est.kinds == ("kf",)
     H = Kinematics.from_geometry(cfg.geometry).H

@@ -125,8 +125,11 @@ def test_trial_record_replay_plot(sim: Sim, tmp_path: Path) -> None:
     rep = replay_recording(path)
     d = differences(rep)
     for kind in ("ukf", "kf"):
-        for part in ("mean", "cov", "nis", "loglik"):
-            assert d[kind][part] <= 1e-9, (kind, part, d[kind][part])
+        if not rep.seeded:  # recorded from the daemon's first sample: the same arithmetic
+            for part in ("mean", "cov", "nis", "loglik"):
+                assert d[kind][part] <= 1e-9, (kind, part, d[kind][part])
+        else:  # skid_steer's published covariance holds the error budget (docs/laptop.md)
+            assert d[kind]["mean"] <= 1e-7 and d[kind]["cov"] <= 1e-9, (kind, d[kind])
 
     out = tmp_path / "figs"
     p = cli("plot", str(path), "--out", str(out))

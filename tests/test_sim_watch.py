@@ -25,7 +25,7 @@ def test_sim_watch_shows_live_estimates_and_exits_0() -> None:
         assert f"     {row}" in out
     # the wheels reached the set point in the frames the view drew
     assert "6.54" in out
-    assert "model: paper" in out  # which motion model runs
+    assert "model: skid_steer" in out  # which motion model runs (the default)
     assert "slip (front-rear, cm/s): left" in out
     assert "last stop: trial finished" in out
     assert "Traceback" not in res.stderr

@@ -15,10 +15,12 @@ from robotd.slip import quantisation_variance
 from robotd.virtual import run_virtual
 
 SKID = ["filter.model=skid_steer"]
+PAPER = ["filter.model=paper"]
 
 
 def test_chi_defaults_per_model_and_an_explicit_one_wins() -> None:
-    assert track_factor(load()) == 1.0
+    assert load().filter.model == "skid_steer"  # the daemon's default (issue 15)
+    assert track_factor(load(overrides=PAPER)) == 1.0
     assert track_factor(load(overrides=SKID)) == pytest.approx(1 + (0.075 / 0.0875) ** 2)
     cfg = load(overrides=[*SKID, "geometry.effective_track_factor=1.5"])
     assert track_factor(cfg) == 1.5
@@ -28,7 +30,8 @@ def test_chi_defaults_per_model_and_an_explicit_one_wins() -> None:
     np.testing.assert_array_equal(H[4], [0.0, 1.0, 0.0])  # the vy = 0 pseudo-measurement
     # chi = 1 with the paper model is eq. 17 itself
     np.testing.assert_array_equal(
-        Estimator(load(overrides=["geometry.effective_track_factor=1.0"])).filters["kf"].H, kin.H
+        Estimator(load(overrides=[*PAPER, "geometry.effective_track_factor=1.0"])).filters["kf"].H,
+        kin.H,
     )
 
 
@@ -72,7 +75,7 @@ def test_vy_stays_bounded_where_the_paper_model_lets_it_grow() -> None:
     speeds = np.tile([6.54] * 4, (200, 1))
     dts = np.full(200, 0.1)
     skid = replay(load(overrides=SKID), speeds, dts)["kf"]
-    paper = replay(load(), speeds, dts)["kf"]
+    paper = replay(load(overrides=PAPER), speeds, dts)["kf"]
     assert math.sqrt(skid.cov[-1, 1, 1]) < 0.01
     assert math.sqrt(paper.cov[-1, 1, 1]) > 5.0  # 5 + 0.5 per step, unbounded
 
@@ -192,9 +195,12 @@ def test_the_mean_correction_leaves_the_normal_road_alone_and_fixes_sand_and_gri
 def test_the_paper_model_ignores_the_mean_correction() -> None:
     speeds = np.tile([6.0, 6.1, 6.1, 6.0], (10, 1))
     duty = np.full((10, 4), 0.95)
-    a = replay(load(), speeds, np.full(10, 0.1), duty)["kf"]
+    a = replay(load(overrides=PAPER), speeds, np.full(10, 0.1), duty)["kf"]
     b = replay(
-        load(overrides=["filter.skid_steer.soft_slip_m_s=0"]), speeds, np.full(10, 0.1), duty
+        load(overrides=[*PAPER, "filter.skid_steer.soft_slip_m_s=0"]),
+        speeds,
+        np.full(10, 0.1),
+        duty,
     )
     np.testing.assert_array_equal(a.mean, b["kf"].mean)
     np.testing.assert_array_equal(a.cov, b["kf"].cov)

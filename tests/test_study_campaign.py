@@ -333,3 +333,21 @@ def test_resume_refuses_another_duration_or_config(tmp_path: Path) -> None:
     assert (
         rec["skipped_existing"] == 1 and load_npz(tmp_path / "runs/sand/sand-0001.npz").steps == 10
     )
+
+
+def test_campaigns_record_the_paper_model_unless_one_is_named(tmp_path: Path) -> None:
+    """The daemon defaults to skid_steer; a campaign repeats the paper's study unless the
+    config file or a --set names a model."""
+    from robotd.commands.campaign import study_config
+
+    assert config.load().filter.model == "skid_steer"
+    assert study_config(None, []).filter.model == "paper"
+    assert study_config(None, ["gyro.enabled=true"]).filter.model == "paper"
+    assert study_config(None, ["filter.model=skid_steer"]).filter.model == "skid_steer"
+    named = tmp_path / "named.yaml"
+    named.write_text("filter:\n  model: skid_steer\n")
+    assert study_config(str(named), []).filter.model == "skid_steer"
+    other = tmp_path / "other.yaml"
+    other.write_text("filter:\n  kind: kf\n")
+    cfg = study_config(str(other), [])
+    assert cfg.filter.model == "paper" and cfg.filter.kind == "kf"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from robotd.commands.args import add_config_args
 from robotd.study.campaign import DEFAULT_RUNNER, run_campaign
@@ -24,17 +25,33 @@ def configure(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--resume", action="store_true", help="keep runs already in OUT, do the rest")
-    add_config_args(p)
+    add_config_args(
+        p,
+        set_help="dotted.key=value override (repeatable); the runs use filter.model=paper "
+        "unless the file or a --set names a model",
+    )
     p.add_argument("--no-analyze", action="store_true", help="only run and write the runs")
     p.add_argument("--no-figures", action="store_true", help="analysis without figures")
     p.add_argument("--runner", default=DEFAULT_RUNNER, help=argparse.SUPPRESS)  # module:function
 
 
-def main(args: argparse.Namespace) -> int:
+def study_config(path: str | None, overrides: list[str]) -> Any:
+    """The campaign's config: the paper's model (``filter.model: paper``), which repeats the
+    paper's study bit for bit, unless the config file or a ``--set`` names a model. The
+    analysis replays ``skid_steer`` from the recorded wheels either way (docs/study.md)."""
     from robotd import config as config_mod
+
+    named = any(o.split("=", 1)[0].strip() == "filter.model" for o in overrides)
+    if path is not None and not named:
+        section = config_mod.read_raw(path).get("filter")
+        named = isinstance(section, dict) and "model" in section
+    return config_mod.load(path, overrides if named else ["filter.model=paper", *overrides])
+
+
+def main(args: argparse.Namespace) -> int:
     from robotd.study.analyze import format_goals, format_slip, format_table
 
-    cfg = config_mod.load(args.config, args.set)
+    cfg = study_config(args.config, args.set)
     roads = [r.strip() for r in str(args.roads).split(",") if r.strip()]
     try:
         rec = run_campaign(
