@@ -378,11 +378,24 @@ def group_by_road(
     return {k: groups[k] for k in names}
 
 
-def analyze_runs(runs: Sequence[RunRecord], order: Sequence[str] = ()) -> dict[str, RoadAnalysis]:
-    """`analyze_road` for every road among `runs`."""
+def analyze_runs(
+    runs: Sequence[RunRecord], order: Sequence[str] = (), *, progress: bool = False
+) -> dict[str, RoadAnalysis]:
+    """`analyze_road` for every road among `runs`; with `progress`, a line on stderr as
+    each road starts (a road of 200 runs takes tens of seconds: the skid_steer replay)."""
     if not runs:
         raise InputError("no runs to analyze")
-    return {road: analyze_road(road, rs) for road, rs in group_by_road(runs, order).items()}
+    out: dict[str, RoadAnalysis] = {}
+    groups = group_by_road(runs, order)
+    for i, (road, rs) in enumerate(groups.items()):
+        if progress:
+            print(
+                f"analysing {road} ({len(rs)} runs, road {i + 1}/{len(groups)})",
+                file=sys.stderr,
+                flush=True,
+            )
+        out[road] = analyze_road(road, rs)
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -514,8 +527,8 @@ def load_inputs(files: Sequence[Path], progress: bool = True) -> list[RunRecord]
         runs.append(fill_estimates(fill_raw(run)))
         if progress and sys.stderr.isatty() and (i % 25 == 0 or i + 1 == len(files)):
             print(f"\rloading runs {i + 1}/{len(files)}", end="", file=sys.stderr, flush=True)
-    if progress and sys.stderr.isatty() and files:
-        print(file=sys.stderr)
+    if progress and files:
+        print("" if sys.stderr.isatty() else f"loaded {len(files)} runs", file=sys.stderr)
     return runs
 
 
@@ -668,7 +681,7 @@ def run_analysis(
     runs = load_inputs(files, progress=progress)
     if campaign and not order:
         order = campaign.get("args", {}).get("roads", ())
-    roads = analyze_runs(runs, order)
+    roads = analyze_runs(runs, order, progress=progress)
     figs: dict[str, list[tuple[str, str]]] = {}
     if figures:
         from robotd.study import figures as figures_mod
