@@ -52,7 +52,7 @@ def _campaign(runs_per_road: int, out: Path, analyze: bool) -> tuple[float, floa
     c0 = _cpu_s()
     t0 = time.perf_counter()
     rec = run_campaign(
-        config.load(),
+        config.load(None, ["filter.model=paper"]),  # what `robotd campaign` records
         roads=ROADS,
         runs=runs_per_road,
         duration_s=10.0,

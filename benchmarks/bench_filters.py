@@ -137,7 +137,7 @@ def run(quick: bool = False, baseline: str | None = PREVIOUS) -> list[dict[str, 
     from filterpy.kalman import UnscentedKalmanFilter as FpUKF
 
     prev = previous_module(baseline) if baseline else None
-    cfg = load()
+    cfg = load(None, ["filter.model=paper"])  # the paper model: the step filterpy can run
     kf0 = Estimator(cfg).filters["kf"]
     H, Q, R, P0 = kf0.H, kf0.Q, kf0.R, kf0.P.copy()
     Ht = np.ascontiguousarray(H.T)
@@ -215,7 +215,7 @@ def run(quick: bool = False, baseline: str | None = PREVIOUS) -> list[dict[str, 
         return lambda: m.batch_ukf(speeds, np.zeros(3), P0, lambda X, dt: X, lambda X: X @ Ht,
                                    Q, R, dts=jitter, q_scale=scale)  # fmt: skip
 
-    ukf_only = load(None, ["filter.kind=ukf", "filter.compare=[]"])
+    ukf_only = load(None, ["filter.model=paper", "filter.kind=ukf", "filter.compare=[]"])
     replay_ukf, replay_both = _rate(
         [lambda: batch_replay(ukf_only, speeds, jitter), lambda: batch_replay(cfg, speeds, jitter)],
         runs * steps,
