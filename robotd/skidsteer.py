@@ -129,7 +129,8 @@ class SkidSteerModel:
 
     def traction_demand(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
         """Per wheel |`demand`|, 0 where unknown: the error budget's D (duty units)."""
-        return np.nan_to_num(np.abs(self.demand(duty, speeds_rad_s)))
+        d = traction_demand(duty, np.asarray(speeds_rad_s, dtype=float), self.feedforward)
+        return np.zeros(self.n) if d is None else np.abs(d)
 
     def correction(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
         """Per wheel (m/s, rim-speed sign): the ground speed minus the rim speed this
@@ -156,10 +157,11 @@ class SkidSteerModel:
             ramp = min(1.0, max(0.0, (p - ss.soft_demand_onset) / ss.soft_demand_width))
             # the same for every wheel (slip shared by all four moves vx, not wz), and
             # never more than the wheels' mean rim speed (the ground does not run backwards)
-            rim = float(np.mean(w * sense * self._r))
+            v = w * sense * self._r
+            rim = float(v.sum() / v.size)  # the arithmetic of np.mean
             out -= min(ss.soft_slip_m_s * ramp, max(0.0, rim))
         if ss.side_slip_gain_m_s > 0 and self._left.any() and self._right.any():
-            d_left, d_right = float(np.mean(d[self._left])), float(np.mean(d[self._right]))
+            d_left, d_right = self._side_mean(d, self._left), self._side_mean(d, self._right)
             hi, lo = max(d_left, d_right), min(d_left, d_right)
             # a skid turn: one side pushes as hard as the ground drives the other, so the
             # part of the difference that is antisymmetric is the turn, not a side held back
@@ -171,11 +173,17 @@ class SkidSteerModel:
             out[self._right] -= half
         return out * sense
 
+    @staticmethod
+    def _side_mean(d: np.ndarray, side: np.ndarray) -> float:
+        """The mean of `d` over the wheels of `side` (a mask), as np.mean computes it."""
+        v = d[side]
+        return float(v.sum() / v.size)
+
     def budget(self, demand: np.ndarray, slip: SlipReading) -> Budget:
         """The error budget (one sigma) from the traction demand and the slip monitor."""
         ss = self.settings
-        m = float(np.nan_to_num(slip.magnitude_m_s).sum())
-        D = float(np.mean(demand))
+        m = _finite_sum(slip.magnitude_m_s)
+        D = float(demand.sum() / demand.size)  # the arithmetic of np.mean
         vx = (
             ss.slip_floor_m_s
             + ss.traction_gain_m_s * D
@@ -190,7 +198,7 @@ class SkidSteerModel:
         # the two sides' large slips need not be equal
         side = 0.0
         if self._left.any() and self._right.any():
-            side = abs(float(np.mean(demand[self._left]) - np.mean(demand[self._right])))
+            side = abs(self._side_mean(demand, self._left) - self._side_mean(demand, self._right))
         dv = (
             ss.traction_yaw_gain_m_s * side
             + ss.traction_yaw_gain_sq_m_s * side * side
@@ -241,3 +249,8 @@ class SkidSteerModel:
         R2[n + 1, n + 1] = gyro_var
         H2 = np.vstack([self.H, [0.0, 0.0, 1.0]])
         return np.append(z, gyro_rad_s), R2, H2
+
+
+def _finite_sum(a: np.ndarray) -> float:
+    """The sum of the finite entries of `a` (a side without a reading counts 0)."""
+    return float(a[np.isfinite(a)].sum())

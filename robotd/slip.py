@@ -90,9 +90,11 @@ class SlipReading:
 def drive_sense(duty: np.ndarray, speeds_rad_s: np.ndarray) -> np.ndarray:
     """Per wheel +1 or -1: the direction its motor drives (the duty's sign; the speed's
     while the duty is 0, forward while both are)."""
-    u = np.nan_to_num(np.asarray(duty, dtype=float))
-    w = np.nan_to_num(np.asarray(speeds_rad_s, dtype=float))
-    return np.where(u != 0, np.sign(u), np.where(w < 0, -1.0, 1.0))
+    u = np.asarray(duty, dtype=float)
+    w = np.asarray(speeds_rad_s, dtype=float)
+    # comparisons with nan are false: an unknown duty falls back to the speed, an unknown
+    # speed to forward
+    return np.where(u > 0, 1.0, np.where(u < 0, -1.0, np.where(w < 0, -1.0, 1.0)))
 
 
 def traction_demand(
@@ -160,6 +162,8 @@ class SlipMonitor:
         self._H = Hm
         y = np.array([w.l_m * math.sin(w.alpha_rad) for w in kin.wheels])
         self.side_wheels: list[np.ndarray] = [np.flatnonzero(y > 1e-9), np.flatnonzero(y < -1e-9)]
+        #: each side's mean wheel radius (m)
+        self._side_r = [float(np.mean(self.r_m[i])) if i.size else 0.0 for i in self.side_wheels]
         # per side: an orthonormal basis (k x d) of the null space of that side's H rows
         self._null: list[np.ndarray | None] = []
         for idx in self.side_wheels:
@@ -192,7 +196,7 @@ class SlipMonitor:
         if z.shape != (self.n,) or not np.all(np.isfinite(z)) or not dt_s > 0:
             return SlipReading(mags, sig, flags, wflags)
         var = quantisation_variance(self.counts_per_rev, dt_s) + self.wheel_noise_rad_s**2
-        med = float(np.median(z * self.r_m))
+        med: float | None = None  # the robot's median rim speed, when a side needs it
         dem = None if demand is None else np.asarray(demand, dtype=float)
         if dem is not None and (dem.shape != (self.n,) or not np.all(np.isfinite(dem))):
             dem = None
@@ -200,14 +204,16 @@ class SlipMonitor:
         for s, (idx, basis) in enumerate(zip(self.side_wheels, self._null, strict=True)):
             if basis is None:
                 continue
-            r = float(np.mean(self.r_m[idx]))
+            r = self._side_r[s]
             proj = basis.T @ z[idx]
             # sqrt(2) r |proj|: for two wheels exactly r |w_front - w_rear| (m/s)
-            mags[s] = math.sqrt(2.0) * r * float(np.linalg.norm(proj))
+            mags[s] = math.sqrt(2.0) * r * math.sqrt(float(proj.dot(proj)))
             sig[s] = math.sqrt(2.0 * basis.shape[1] * var) * r
             if mags[s] > self.threshold_sigma * sig[s]:
                 flags[s] = True
                 if not gyro:
+                    if med is None:
+                        med = float(np.median(z * self.r_m))
                     dev = np.abs(z[idx] * self.r_m[idx] - med)
                     wflags[idx[int(np.argmax(dev))]] = True
                     if self._held_back(idx, dem):
@@ -229,7 +235,9 @@ class SlipMonitor:
         if demand is None or self.pair_demand is None or idx.size == self.n:
             return False
         others = np.setdiff1d(np.arange(self.n), idx)
-        return float(np.mean(demand[idx]) - np.mean(demand[others])) > self.pair_demand
+        mine = float(demand[idx].sum() / idx.size)  # the arithmetic of np.mean
+        rest = float(demand[others].sum() / others.size)
+        return mine - rest > self.pair_demand
 
     def median_test(
         self, z: np.ndarray, wz_rad_s: float, wheel_var: float, gyro_var: float
