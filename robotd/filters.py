@@ -214,7 +214,7 @@ def cholesky(
         Li = _factor(a)
         if Li is None:
             lower = np.tril(a[:c, :c])
-            if not np.all(np.isfinite(lower)):
+            if not np.isfinite(lower).all():
                 raise FilterError(f"{name} is not finite: {lower.tolist()}")
             a = a.copy()
             a[:c, :c] = _repair(lower + np.tril(lower, -1).T)
@@ -232,7 +232,7 @@ def _as_matrix(M: Any, shape: tuple[int, int], name: str) -> np.ndarray:
         a = a * np.eye(shape[0])
     if a.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name} must be finite")
     return a
 
@@ -244,7 +244,7 @@ def _as_noise(R: Any, lead: tuple[int, ...], m: int) -> np.ndarray:
         a = a * np.eye(m)
     if a.shape not in ((m, m), (*lead, m, m)):
         raise ValueError(f"R must have shape {(m, m)} or {(*lead, m, m)}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError("R must be finite")
     return a
 
@@ -509,7 +509,7 @@ class _Filter:
     def __init__(self, x0: Any, P0: Any, Q: Any, R: Any, dim_z: int) -> None:
         x = np.array(x0, dtype=float).reshape(-1)
         n = x.shape[0]
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError("x0 must be finite")
         P = _as_matrix(P0, (n, n), "P0")
         if not float(np.linalg.eigvalsh(P).min()) > 0:

@@ -132,18 +132,25 @@ class SkidSteerModel:
         d = traction_demand(duty, np.asarray(speeds_rad_s, dtype=float), self.feedforward)
         return np.zeros(self.n) if d is None else np.abs(d)
 
-    def correction(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
+    def correction(
+        self,
+        duty: np.ndarray | None,
+        speeds_rad_s: np.ndarray,
+        *,
+        demand: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Per wheel (m/s, rim-speed sign): the ground speed minus the rim speed this
         period as the traction demand predicts it; `observe` adds it to the rim speeds.
 
         Call once per period, in order: it keeps the smallest demand of each of the last
         ``soft_demand_periods`` periods. `duty`: the duty applied during the period
-        (None: unknown, no correction).
+        (None: unknown, no correction); `demand`: `demand(duty, speeds_rad_s)` if the
+        caller has it already.
         """
         ss = self.settings
         w = np.asarray(speeds_rad_s, dtype=float)
-        d = self.demand(duty, w)
-        known = bool(np.all(np.isfinite(d))) and bool(np.all(np.isfinite(w)))
+        d = self.demand(duty, w) if demand is None else demand
+        known = bool(np.isfinite(d).all()) and bool(np.isfinite(w).all())
         self._demand_min.append(float(np.min(d)) if known else -math.inf)
         out = np.zeros(self.n)
         if not known or duty is None:
@@ -151,7 +158,7 @@ class SkidSteerModel:
         sense = drive_sense(duty, w)
         # every wheel driving the same way (not a spin in place, where the demand is the
         # ground resisting the turn)
-        alike = bool(np.all(sense == sense[0]))
+        alike = bool((sense == sense[0]).all())
         if ss.soft_slip_m_s > 0 and alike and len(self._demand_min) == self._demand_min.maxlen:
             p = min(self._demand_min)
             ramp = min(1.0, max(0.0, (p - ss.soft_demand_onset) / ss.soft_demand_width))
@@ -229,8 +236,9 @@ class SkidSteerModel:
         sees the measured speeds.
         """
         w = np.asarray(speeds_rad_s, dtype=float)
-        slip = self.monitor.update(w, dt_s, gyro_rad_s, demand=self.demand(duty, w))
-        return np.append(w + self.correction(duty, w) / self._r, 0.0), slip
+        d = self.demand(duty, w)
+        slip = self.monitor.update(w, dt_s, gyro_rad_s, demand=d)
+        return np.append(w + self.correction(duty, w, demand=d) / self._r, 0.0), slip
 
     def with_gyro(
         self, z: np.ndarray, R: np.ndarray, gyro_rad_s: float, gyro_var: float, budget: Budget

@@ -110,7 +110,7 @@ def traction_demand(
         return None
     u = np.asarray(duty, dtype=float)
     w = np.asarray(speeds_rad_s, dtype=float)
-    if u.shape != w.shape or not (np.all(np.isfinite(u)) and np.all(np.isfinite(w))):
+    if u.shape != w.shape or not (np.isfinite(u).all() and np.isfinite(w).all()):
         return None
     return np.asarray((u - float(feedforward) * w) * drive_sense(u, w))
 
@@ -162,6 +162,8 @@ class SlipMonitor:
         self._H = Hm
         y = np.array([w.l_m * math.sin(w.alpha_rad) for w in kin.wheels])
         self.side_wheels: list[np.ndarray] = [np.flatnonzero(y > 1e-9), np.flatnonzero(y < -1e-9)]
+        #: the wheels not on each side
+        self._others = [np.setdiff1d(np.arange(self.n), i) for i in self.side_wheels]
         #: each side's mean wheel radius (m)
         self._side_r = [float(np.mean(self.r_m[i])) if i.size else 0.0 for i in self.side_wheels]
         # per side: an orthonormal basis (k x d) of the null space of that side's H rows
@@ -193,12 +195,12 @@ class SlipMonitor:
         sig = np.full(2, np.nan)
         flags = np.zeros(2, dtype=bool)
         wflags = np.zeros(self.n, dtype=bool)
-        if z.shape != (self.n,) or not np.all(np.isfinite(z)) or not dt_s > 0:
+        if z.shape != (self.n,) or not np.isfinite(z).all() or not dt_s > 0:
             return SlipReading(mags, sig, flags, wflags)
         var = quantisation_variance(self.counts_per_rev, dt_s) + self.wheel_noise_rad_s**2
         med: float | None = None  # the robot's median rim speed, when a side needs it
         dem = None if demand is None else np.asarray(demand, dtype=float)
-        if dem is not None and (dem.shape != (self.n,) or not np.all(np.isfinite(dem))):
+        if dem is not None and (dem.shape != (self.n,) or not np.isfinite(dem).all()):
             dem = None
         gyro = wz_rad_s is not None and math.isfinite(wz_rad_s)
         for s, (idx, basis) in enumerate(zip(self.side_wheels, self._null, strict=True)):
@@ -216,7 +218,7 @@ class SlipMonitor:
                         med = float(np.median(z * self.r_m))
                     dev = np.abs(z[idx] * self.r_m[idx] - med)
                     wflags[idx[int(np.argmax(dev))]] = True
-                    if self._held_back(idx, dem):
+                    if self._held_back(s, dem):
                         wflags[idx] = True
         if gyro:
             g_var = self.gyro_variance(dt_s) if self.gyro_variance is not None else 0.0
@@ -230,11 +232,12 @@ class SlipMonitor:
             return SlipReading(mags, sig, flags, wflags, dev)
         return SlipReading(mags, sig, flags, wflags)
 
-    def _held_back(self, idx: np.ndarray, demand: np.ndarray | None) -> bool:
-        """Whether side `idx` demands more than the other wheels by over `pair_demand`."""
-        if demand is None or self.pair_demand is None or idx.size == self.n:
+    def _held_back(self, side: int, demand: np.ndarray | None) -> bool:
+        """Whether side `side` (0 left, 1 right) demands more than the other wheels by
+        over `pair_demand`."""
+        idx, others = self.side_wheels[side], self._others[side]
+        if demand is None or self.pair_demand is None or others.size == 0:
             return False
-        others = np.setdiff1d(np.arange(self.n), idx)
         mine = float(demand[idx].sum() / idx.size)  # the arithmetic of np.mean
         rest = float(demand[others].sum() / others.size)
         return mine - rest > self.pair_demand
