@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from typing import Any
 
 import numpy as np
 import pytest
@@ -548,15 +549,13 @@ def test_extreme_covariance_scales_keep_exact_figures(scale: float) -> None:
         )
 
 
-@pytest.mark.parametrize("kind", ["kf", "ukf"])
-def test_update_runs_takes_one_measurement_noise_per_run(kind: str) -> None:
-    """R (runs, m, m): each run is updated with its own noise, as an online filter with it."""
-    rng = np.random.default_rng(12)
-    Rs = np.stack([0.5 * np.eye(4), 2.0 * np.eye(4), np.diag([0.1, 0.2, 0.3, 0.4])])
-    zs = 6.54 + rng.normal(scale=0.5, size=(10, 3, 4))
+def _runs_equal_online_filters(kind: str, zs: np.ndarray, Rs: np.ndarray, x0: np.ndarray) -> Any:
+    """One filter over runs (`x0` (runs, 3)) against an online filter per run, each with its
+    own R, step by step over `zs` (steps, runs, 4): mean, covariance, NIS and
+    log-likelihood agree to rounding. Returns the batch filter."""
     flt = paper_kf() if kind == "kf" else paper_ukf()
-    flt.x = np.zeros((3, 3))
-    singles = [paper_kf() if kind == "kf" else paper_ukf() for _ in range(3)]
+    flt.x = x0
+    singles = [paper_kf() if kind == "kf" else paper_ukf() for _ in range(x0.shape[0])]
     for z in zs:
         flt.predict(0.1)
         got = flt.update_runs(z, R=Rs)
@@ -565,7 +564,18 @@ def test_update_runs_takes_one_measurement_noise_per_run(kind: str) -> None:
             e = one.update(z[j], R=Rs[j])
             np.testing.assert_allclose(got.mean[j], e.mean, rtol=0, atol=1e-12)
             np.testing.assert_allclose(got.cov[j], e.cov, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(float(got.nis[j]), e.nis, rtol=1e-11, atol=1e-12)
             assert math.isclose(float(got.loglik[j]), e.loglik, rel_tol=1e-12)
+    return flt
+
+
+@pytest.mark.parametrize("kind", ["kf", "ukf"])
+def test_update_runs_takes_one_measurement_noise_per_run(kind: str) -> None:
+    """R (runs, m, m): each run is updated with its own noise, as an online filter with it."""
+    rng = np.random.default_rng(12)
+    Rs = np.stack([0.5 * np.eye(4), 2.0 * np.eye(4), np.diag([0.1, 0.2, 0.3, 0.4])])
+    zs = 6.54 + rng.normal(scale=0.5, size=(10, 3, 4))
+    flt = _runs_equal_online_filters(kind, zs, Rs, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="R must have shape"):
         flt.update_runs(zs[0], R=Rs[:2])
 
@@ -644,16 +654,6 @@ def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(ki
     runs = 20
     Rs = np.stack([np.diag(rng.uniform(0.1, 2.0, 4)) for _ in range(runs)])
     zs = 6.54 + rng.normal(scale=0.5, size=(6, runs, 4))
-    flt = paper_kf() if kind == "kf" else paper_ukf()
-    flt.x = np.zeros((runs, 3))  # P stays one (3, 3) until the first update
-    singles = [paper_kf() if kind == "kf" else paper_ukf() for _ in range(runs)]
-    for z in zs:
-        flt.predict(0.1)
-        got = flt.update_runs(z, R=Rs)
-        for j, one in enumerate(singles):
-            one.predict(0.1)
-            e = one.update(z[j], R=Rs[j])
-            np.testing.assert_allclose(got.mean[j], e.mean, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(got.cov[j], e.cov, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(float(got.nis[j]), e.nis, rtol=1e-11, atol=1e-12)
+    # P stays one (3, 3) until the first update
+    flt = _runs_equal_online_filters(kind, zs, Rs, np.zeros((runs, 3)))
     assert flt.recoveries == 0

@@ -93,12 +93,12 @@ def test_with_a_gyro_two_wheels_on_opposite_sides_are_both_named(kin: Kinematics
     assert rd.wheel_flags.tolist() == [n in ("FL", "RR") for n in kin.names]
 
 
-def test_with_a_gyro_quantisation_alone_never_names_a_wheel(kin: Kinematics) -> None:
-    """Real count quantisation and the gyro's noise, no slip, turning: 5000 periods."""
-    mon = _gyro_monitor(kin)
+def _named_in_quantised_turns(mon: SlipMonitor, kin: Kinematics, seed: int, demand: bool) -> int:
+    """Periods (of 5000, no slip, random turns) in which `mon` names a wheel: real count
+    quantisation and the gyro's noise, and with `demand` a small random traction demand."""
     params = config.load().gyro.params()
     H = kin.skid_H(1.735)
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     k = 1920 / (2 * math.pi)
     angle = rng.uniform(0, 1, 4)
     named = 0
@@ -108,8 +108,14 @@ def test_with_a_gyro_quantisation_alone_never_names_a_wheel(kin: Kinematics) -> 
         z = (np.floor(new * k) - np.floor(angle * k)) / k / 0.1
         angle = new
         g = wz + rng.normal(0, math.sqrt(params.variance(0.1)))
-        named += int(mon.update(z, 0.1, g).wheel_flags.any())
-    assert named == 0
+        d = rng.normal(0, 0.03, 4) if demand else None
+        named += int(mon.update(z, 0.1, g, demand=d).wheel_flags.any())
+    return named
+
+
+def test_with_a_gyro_quantisation_alone_never_names_a_wheel(kin: Kinematics) -> None:
+    """Real count quantisation and the gyro's noise, no slip, turning: 5000 periods."""
+    assert _named_in_quantised_turns(_gyro_monitor(kin), kin, seed=3, demand=False) == 0
 
 
 # --------------------------------------------------------------------------------------
@@ -176,20 +182,7 @@ def test_with_a_gyro_a_yaw_slide_on_low_grip_is_named_on_all_four(kin: Kinematic
 def test_with_a_gyro_on_low_grip_quantisation_alone_never_names_a_wheel(kin: Kinematics) -> None:
     """The median test on real count quantisation and gyro noise, no slip: 5000 periods."""
     mon = _demand_monitor(kin, gyro=True)
-    params = config.load().gyro.params()
-    H = kin.skid_H(1.735)
-    rng = np.random.default_rng(4)
-    k = 1920 / (2 * math.pi)
-    angle = rng.uniform(0, 1, 4)
-    named = 0
-    for _ in range(5000):
-        wz = rng.normal(0, 0.3)
-        new = angle + H @ np.array([0.2, 0.0, wz]) * 0.1
-        z = (np.floor(new * k) - np.floor(angle * k)) / k / 0.1
-        angle = new
-        g = wz + rng.normal(0, math.sqrt(params.variance(0.1)))
-        named += int(mon.update(z, 0.1, g, demand=rng.normal(0, 0.03, 4)).wheel_flags.any())
-    assert named == 0
+    assert _named_in_quantised_turns(mon, kin, seed=4, demand=True) == 0
 
 
 def _slip_of(road: str, overrides: list[str]) -> dict:
