@@ -53,6 +53,7 @@ def test_sigstop_1s_latches_overrun_and_the_watchdog_gap_is_measured(tmp_path: P
         time.sleep(1.0)
         proc.send_signal(signal.SIGCONT)
         code = proc.wait(20)  # the trial ends by the fault: exit 1
+        t_exit = time.monotonic()
         probe.wait_final_status()
         wheels, statuses = probe.of("wheels"), probe.of("status")
         pings = notify.pings()
@@ -63,7 +64,12 @@ def test_sigstop_1s_latches_overrun_and_the_watchdog_gap_is_measured(tmp_path: P
         probe.close()
         notify.close()
     text = log.read_text(errors="replace")
-    gaps = [b - a for a, b in itertools.pairwise(pings) if a >= t_stop - 0.2]
+    after = [p for p in pings if p >= t_stop - 0.2]
+    if not any(p > t_stop + 0.9 for p in pings):
+        # it faulted and exited on resuming before pinging again: the watchdog's gap runs
+        # from its last ping to its exit
+        after.append(t_exit)
+    gaps = [b - a for a, b in itertools.pairwise(after)]
     gap = max(gaps)
     normal = [b - a for a, b in itertools.pairwise(pings) if b < t_stop]
     wd = watchdog_sec()
