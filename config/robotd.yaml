@@ -33,12 +33,12 @@ control:
   realtime_priority: 10       # SCHED_FIFO for the daemon's threads; 0 = ordinary scheduling
 
 filter:
-  model: skid_steer           # or paper: the paper's eqs. 16-17 bit for bit (docs/filters.md)
+  # model: skid_steer         # the default; paper = the paper's eqs. 16-17 bit for bit (docs/filters.md)
   kind: ukf
   compare: [kf]
   initial_covariance: 5.0     # scalar = times identity; list = diagonal; or a full matrix
   process_noise: 0.5          # paper model: per step at the nominal rate
-  measurement_noise: 0.5
+  measurement_noise: 0.5      # paper model
   sigma_points: {alpha: 0.1, beta: 2.0, kappa: 0.0}
 
 zenoh:

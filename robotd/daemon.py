@@ -348,6 +348,21 @@ def _log_start(cfg: Config) -> None:
         f"running at {cfg.control.rate_hz:g} Hz, filters {', '.join(cfg.filter.kinds)} "
         f"(model {cfg.filter.model}); commands {'enabled' if cfg.commands.enabled else 'disabled'}"
     )
+    ss = cfg.filter.skid_steer
+    fitted = type(ss)()
+    if (
+        cfg.filter.model == "skid_steer"
+        and cfg.hardware.pin_factory != "mock"
+        and (ss.soft_slip_m_s, ss.side_slip_gain_m_s)
+        == (fitted.soft_slip_m_s, fitted.side_slip_gain_m_s)
+        and (ss.soft_slip_m_s > 0 or ss.side_slip_gain_m_s > 0)
+    ):
+        _log.warning(
+            "filter.skid_steer: the traction-demand correction uses the gains fitted in "
+            f"simulation (soft_slip_m_s {ss.soft_slip_m_s:g}, side_slip_gain_m_s "
+            f"{ss.side_slip_gain_m_s:g}) and control.feedforward {cfg.control.feedforward:g}: "
+            "measure the feedforward on this robot (docs/filters.md) or set both gains to 0"
+        )
     if cfg.gyro.enabled and cfg.filter.model != "skid_steer":
         _log.warning(
             f"gyro.enabled: the yaw rate is recorded but filter.model {cfg.filter.model} "

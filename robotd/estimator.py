@@ -155,10 +155,11 @@ class Estimator:
         if self.gyro_var is not None and gyro_rad_s is not None and math.isfinite(gyro_rad_s):
             g = float(gyro_rad_s)
         speeds = np.asarray(speeds_rad_s, dtype=float)
-        z, slip = sk.observe(speeds, dt_s, g, self._duty)
+        d = sk.demand(self._duty, speeds)  # this period's, once for all its uses
+        z, slip = sk.observe(speeds, dt_s, g, self._duty, demand=d)
         self.slip = slip
         R = sk.R(dt_s, slip)
-        budget = sk.budget(sk.traction_demand(self._duty, speeds), slip)
+        budget = sk.budget(sk.magnitude(d), slip)
         self._duty = None if duty is None else np.asarray(duty, dtype=float)
         H = None
         if g is not None and self.gyro_var is not None:

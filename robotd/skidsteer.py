@@ -129,8 +129,11 @@ class SkidSteerModel:
 
     def traction_demand(self, duty: np.ndarray | None, speeds_rad_s: np.ndarray) -> np.ndarray:
         """Per wheel |`demand`|, 0 where unknown: the error budget's D (duty units)."""
-        d = traction_demand(duty, np.asarray(speeds_rad_s, dtype=float), self.feedforward)
-        return np.zeros(self.n) if d is None else np.abs(d)
+        return self.magnitude(self.demand(duty, speeds_rad_s))
+
+    def magnitude(self, demand: np.ndarray) -> np.ndarray:
+        """|`demand`| per wheel, all 0 when it is unknown (nan)."""
+        return np.abs(demand) if np.isfinite(demand).all() else np.zeros(self.n)
 
     def correction(
         self,
@@ -227,16 +230,19 @@ class SkidSteerModel:
         dt_s: float,
         gyro_rad_s: float | None = None,
         duty: np.ndarray | None = None,
+        *,
+        demand: np.ndarray | None = None,
     ) -> tuple[np.ndarray, SlipReading]:
         """The measurement vector [wheels..., 0] and this period's slip reading (with a
         gyro reading the monitor can name single wheels).
 
         `duty`: the duty applied during the period; the wheel speeds in z are then
         corrected by `correction` (its m/s over each wheel's radius). The slip monitor
-        sees the measured speeds.
+        sees the measured speeds. `demand`: `demand(duty, speeds_rad_s)` if the caller
+        has it already.
         """
         w = np.asarray(speeds_rad_s, dtype=float)
-        d = self.demand(duty, w)
+        d = self.demand(duty, w) if demand is None else demand
         slip = self.monitor.update(w, dt_s, gyro_rad_s, demand=d)
         return np.append(w + self.correction(duty, w, demand=d) / self._r, 0.0), slip
 

@@ -140,3 +140,25 @@ def test_the_start_line_names_the_model_and_warns_of_a_gyro_it_does_not_use(
     assert f"filters ukf, kf (model {model}); commands enabled" in r.stderr, r.stderr
     warning = f"gyro.enabled: the yaw rate is recorded but filter.model {model} does not use it"
     assert (warning in r.stderr) is warned, r.stderr
+
+
+def test_a_real_robot_with_the_simulator_fitted_correction_is_warned_at_start(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """skid_steer's traction-demand gains come from simulation: on real pins the start-up
+    says so; in the simulator, with the gains off, or with the paper model it does not."""
+    from robotd.daemon import _log_start
+
+    def warned(overrides: list[str]) -> bool:
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="robotd"):
+            _log_start(config.load(None, overrides))
+        return any("traction-demand correction" in r.getMessage() for r in caplog.records)
+
+    assert warned(["hardware.pin_factory=pigpio"])
+    assert warned([])  # auto: whatever the Pi has
+    assert not warned(["hardware.pin_factory=mock"])
+    assert not warned(["filter.model=paper"])
+    off = ["filter.skid_steer.soft_slip_m_s=0", "filter.skid_steer.side_slip_gain_m_s=0"]
+    assert not warned(off)
+    assert not warned(["filter.skid_steer.soft_slip_m_s=0.05"])  # measured and set by the user

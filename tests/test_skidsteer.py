@@ -220,3 +220,21 @@ def test_the_yaw_budget_grows_with_the_demand_every_wheel_has() -> None:
     assert b.vx_m_s == 0.0
     assert b.wz_rad_s == pytest.approx(0.03 * 0.4 / (2 * sk.chi * 0.0875))
     assert sk.budget(np.zeros(4), calm).wz_rad_s == 0.0
+
+
+def test_reset_forgets_the_demand_history_of_the_run_before() -> None:
+    """After Estimator.reset a run starts as a fresh estimator would: no correction from
+    the previous run's pushing wheels, no duty carried over."""
+    cfg = load(overrides=SKID)
+    speeds, duty = np.full(4, 6.0), np.full(4, 0.95)  # every wheel pushing hard
+    used = Estimator(cfg)
+    for _ in range(6):
+        used.step(speeds, 0.1, duty)
+    used.reset()
+    fresh = Estimator(cfg)
+    for est in (used, fresh):
+        est.set_applied_duty(duty)  # the demand is known from the first step on
+    for _ in range(3):
+        a, b = used.step(speeds, 0.1, duty)["kf"], fresh.step(speeds, 0.1, duty)["kf"]
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.cov, b.cov)

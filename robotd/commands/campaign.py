@@ -41,10 +41,8 @@ def study_config(path: str | None, overrides: list[str]) -> Any:
     analysis replays ``skid_steer`` from the recorded wheels either way (docs/study.md)."""
     from robotd import config as config_mod
 
-    named = any(o.split("=", 1)[0].strip() == "filter.model" for o in overrides)
-    if path is not None and not named:
-        section = config_mod.read_raw(path).get("filter")
-        named = isinstance(section, dict) and "model" in section
+    named = any(o.partition("=")[0].strip() == "filter.model" for o in overrides)
+    named = named or config_mod.file_sets(path, "filter.model")
     return config_mod.load(path, overrides if named else ["filter.model=paper", *overrides])
 
 
