@@ -14,6 +14,7 @@ from filterpy.kalman import MerweScaledSigmaPoints as FpPoints
 from filterpy.kalman import UnscentedKalmanFilter as FpUKF
 from scipy.stats import chi2, multivariate_normal
 
+from robotd import filters
 from robotd.config import GeometryConfig
 from robotd.filters import (
     FilterError,
@@ -647,9 +648,21 @@ def test_block_factor_of_a_stack_equals_lapack_on_the_bordered_matrix_and_keeps_
 
 
 @pytest.mark.parametrize("kind", ["kf", "ukf"])
-def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(kind: str) -> None:
+def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(
+    kind: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """20 runs sharing P but each with its own R: S per run, P and (KF) Pxz broadcast into
-    the block factorisation; each run equals an online filter with its R."""
+    the block factorisation (it runs and factors every stack); each run equals an online
+    filter with its R."""
+    calls: list[bool] = []
+    block = filters._block_factor
+
+    def counted(*args: Any) -> Any:
+        got = block(*args)
+        calls.append(got is not None)
+        return got
+
+    monkeypatch.setattr(filters, "_block_factor", counted)
     rng = np.random.default_rng(13)
     runs = 20
     Rs = np.stack([np.diag(rng.uniform(0.1, 2.0, 4)) for _ in range(runs)])
@@ -657,3 +670,4 @@ def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(ki
     # P stays one (3, 3) until the first update
     flt = _runs_equal_online_filters(kind, zs, Rs, np.zeros((runs, 3)))
     assert flt.recoveries == 0
+    assert len(calls) == len(zs) and all(calls)  # one block factorisation per batch update

@@ -193,17 +193,20 @@ def test_the_mean_correction_leaves_the_normal_road_alone_and_fixes_sand_and_gri
 
 
 def test_the_paper_model_ignores_the_mean_correction() -> None:
+    """Inputs that move skid_steer through both terms (every wheel pushing; the left side
+    pushing much harder than the right) leave the paper model as it is without them."""
     speeds = np.tile([6.0, 6.1, 6.1, 6.0], (10, 1))
-    duty = np.full((10, 4), 0.95)
-    a = replay(load(overrides=PAPER), speeds, np.full(10, 0.1), duty)["kf"]
-    b = replay(
-        load(overrides=[*PAPER, "filter.skid_steer.soft_slip_m_s=0"]),
-        speeds,
-        np.full(10, 0.1),
-        duty,
-    )
-    np.testing.assert_array_equal(a.mean, b["kf"].mean)
-    np.testing.assert_array_equal(a.cov, b["kf"].cov)
+    duty = np.tile([0.95, 0.6, 0.6, 0.95], (10, 1))  # FL, FR, RR, RL: left held back
+    dts = np.full(10, 0.1)
+    off = ["filter.skid_steer.soft_slip_m_s=0", "filter.skid_steer.side_slip_gain_m_s=0"]
+    on_skid = replay(load(overrides=SKID), speeds, dts, duty)["kf"]
+    off_skid = replay(load(overrides=[*SKID, *off]), speeds, dts, duty)["kf"]
+    moved = np.abs(on_skid.mean - off_skid.mean).max(axis=0)
+    assert moved[0] > 1e-3 and moved[2] > 1e-3  # the shared term moves vx, the side term wz
+    a = replay(load(overrides=PAPER), speeds, dts, duty)["kf"]
+    b = replay(load(overrides=[*PAPER, *off]), speeds, dts, duty)["kf"]
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.cov, b.cov)
 
 
 def test_the_yaw_budget_grows_with_the_demand_every_wheel_has() -> None:
