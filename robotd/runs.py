@@ -143,6 +143,16 @@ def from_messages(
 _ARRAYS = ("t_s", "dt_s", "speeds", "counts", "setpoint", "duty", "raw")
 
 
+def applied_duty(run: RunRecord) -> list[np.ndarray | None]:
+    """Per step the duty applied during its period: the one recorded after the previous
+    sample (a wheels message carries the duty set after its sample); None for the first
+    step, and for every step when the duty's shape is not the speeds'."""
+    duty = np.asarray(run.duty, dtype=float)
+    if duty.shape != np.shape(run.speeds):
+        return [None] * run.steps
+    return [None, *duty[:-1]]
+
+
 def complete_steps(run: RunRecord) -> RunRecord:
     """`run` without the steps that lack a finite estimate of some recorded kind.
 

@@ -75,6 +75,9 @@ class SkidSteerModel:
         self.H_wheels = self.kin.skid_H(self.chi)
         #: measurement matrix: the n wheels, then the pseudo-measurement vy = 0
         self.H = np.vstack([self.H_wheels, [0.0, 1.0, 0.0]])
+        #: with a gyro reading: H and the row [0, 0, 1] (built once, so the filters'
+        #: product caches, keyed by the matrix, hold)
+        self.H_gyro = np.vstack([self.H, [0.0, 0.0, 1.0]])
         self.Q = matrix(ss.process_noise, 3)
         self.counts_per_rev = cfg.encoders.counts_per_rev
         self.period_s = cfg.period_s
@@ -261,8 +264,7 @@ class SkidSteerModel:
         R2[: n + 1, : n + 1] = R
         R2[:n, :n] += budget.wz_rad_s**2 * np.outer(hw, hw)
         R2[n + 1, n + 1] = gyro_var
-        H2 = np.vstack([self.H, [0.0, 0.0, 1.0]])
-        return np.append(z, gyro_rad_s), R2, H2
+        return np.append(z, gyro_rad_s), R2, self.H_gyro
 
 
 def _finite_sum(a: np.ndarray) -> float:

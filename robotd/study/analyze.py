@@ -29,7 +29,7 @@ import numpy as np
 
 from robotd import odometry
 from robotd.errors import InputError, RobotdError, file_problem
-from robotd.runs import RunRecord, complete_steps, load_npz
+from robotd.runs import RunRecord, applied_duty, complete_steps, load_npz
 from robotd.skidsteer import SkidSteerModel
 from robotd.slip import SlipMonitor, traction_demand
 from robotd.study.stats import (
@@ -234,16 +234,13 @@ def _slip_stats(s: dict[str, Any], runs: list[RunRecord]) -> None:
 
 def _demands(run: RunRecord) -> list[np.ndarray | None]:
     """Per step the traction demand of the period (`robotd.slip.traction_demand`): the
-    duty recorded after the previous sample (applied over this period) against this
-    sample's speeds; None for the first step and wherever the duty is missing."""
+    duty applied over it (`runs.applied_duty`) against this sample's speeds; None for the
+    first step and wherever the duty is missing."""
     ff = _run_config(run).control.feedforward
-    duty = np.asarray(run.duty, dtype=float)
-    out: list[np.ndarray | None] = [None] * run.steps
-    if duty.shape != np.shape(run.speeds):
-        return out
-    for k in range(1, run.steps):
-        out[k] = traction_demand(duty[k - 1], np.asarray(run.speeds[k], dtype=float), ff)
-    return out
+    return [
+        None if d is None else traction_demand(d, np.asarray(z, dtype=float), ff)
+        for d, z in zip(applied_duty(run), run.speeds, strict=True)
+    ]
 
 
 def _drift_stats(s: dict[str, Any], runs: list[RunRecord], kinds: Sequence[str]) -> None:

@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from robotd.runs import applied_duty
+
 #: The budget's parameters, in the order of the fitted vector.
 PARAMS = (
     "slip_floor_m_s",
@@ -71,11 +73,6 @@ def simulate(seeds: Sequence[int], roads: Sequence[str], duration_s: float = 10.
     return runs
 
 
-def _applied_duty(run: Any) -> list[np.ndarray | None]:
-    """The duty applied during each period (the previous sample's; None for the first)."""
-    return [None] + [np.asarray(d, dtype=float) for d in run.duty[:-1]]
-
-
 def mean_features(runs: Sequence[Any]) -> dict[str, Any]:
     """Per step: the wheels' (vx, wz) error without correction, and the (vx, wz) change one
     unit of ``soft_slip_m_s`` and of ``side_slip_gain_m_s`` (per deadband) would make."""
@@ -100,7 +97,7 @@ def mean_features(runs: Sequence[Any]) -> dict[str, Any]:
         w = np.asarray(r.speeds, dtype=float)
         e.append(w @ A.T - r.truth[:, [0, 2]])
         uv, uw, us = [], [], []
-        for k, duty in enumerate(_applied_duty(r)):
+        for k, duty in enumerate(applied_duty(r)):
             cs = shared.correction(duty, w[k]) / shared._r / unit
             uv.append(A[0] @ cs)
             us.append(A[1] @ cs)
@@ -192,7 +189,7 @@ def collect(
     for r in runs:
         assert r.truth is not None
         out, mags, flags = estimator.replay_with_slip(cfg, r.speeds, r.dt_s, r.duty)
-        for k, duty in enumerate(_applied_duty(r)):
+        for k, duty in enumerate(applied_duty(r)):
             dem = sk.traction_demand(duty, r.speeds[k])
             sl = SlipReading(mags[k], mags[k], flags[k], np.zeros(sk.n, bool))
             F.append(sk.features(dem, sl))
