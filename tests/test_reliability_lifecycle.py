@@ -35,7 +35,7 @@ def watchdog_sec() -> float:
     return float(v[:-1]) if v.endswith("s") else float(v)
 
 
-def test_sigstop_1s_latches_overrun_and_the_watchdog_gap_is_measured(tmp_path: Path) -> None:
+def test_sigstop_1s_latches_a_stall_fault_and_the_watchdog_gap_is_measured(tmp_path: Path) -> None:
     robot = f"stop{os.getpid()}"
     ep = f"tcp/127.0.0.1:{free_port()}"
     notify = Notify(tmp_path / "notify.sock")
@@ -84,8 +84,16 @@ def test_sigstop_1s_latches_overrun_and_the_watchdog_gap_is_measured(tmp_path: P
     assert max(normal) < wd / 2  # ...and never as late as systemd's rule
     assert code == 1, text
     fault = [s for s in statuses if s.state == "fault"]
-    assert fault and messages.Fault.parse("overrun") in fault[0].faults, statuses[-3:]
-    # the first period after SIGCONT is late by ~1 s: overrun latched, duty 0 in that period
+    # resumed after ~1.0-1.1 s without a period, whichever looks first latches the stall:
+    # the control thread (its late period: overrun) or the supervisor (no period for 1 s)
+    stall = {
+        f.kind
+        for f in fault[0].faults
+        if f == messages.Fault.parse("overrun")
+        or (f.kind == messages.FaultKind.ERROR and "no control period" in str(f.detail))
+    } if fault else set()  # fmt: skip
+    assert stall, statuses[-3:]
+    # every period after SIGCONT writes duty 0
     after = [w for w in wheels if w.stamp >= t_stop_wall]
     assert after and not any(any(w.duty) for w in after), [w.duty for w in after[:3]]
     assert "Traceback" not in text
