@@ -36,35 +36,29 @@ PREVIOUS = "adcfa6d"
 REPEATS = 7
 
 NOTES = """
-One online step is about 30 numpy calls (KF) or 45 (UKF) on 3x3 to 8x8 arrays, 0.3-1 us
-of call overhead each (2-D products go through ndarray.dot, a half to a third of the cost
-of @ at these sizes; P is made symmetric by one gather of its lower triangle), plus
-3.5-8 us for each numpy.linalg call (its Python wrapper, errstate included): the KF step
-makes one Cholesky factorisation (the joint covariance of z and x bordered by the
-innovation, 8x8), the UKF step two (P for the redrawn sigma points, and the bordered
-one). filterpy's KF step is about 25 calls with one inverse (its log-likelihood is
-computed only when read). The KF goal of 0.5x is out of reach with numpy and the guards:
-the one LAPACK call and the Estimate (a frozen dataclass, 1 us) alone come to about 0.45x
-of filterpy's step. An information-form KF with a closed-form 3x3 inverse (no
-numpy.linalg call at all), tried as a prototype, measured 0.46x with no guard and
-0.77-0.91x once it had the finite and positive-definiteness checks and built the
-Estimate, so it was not kept. The batch rows are the same code with a leading runs axis
-of 1000; there `_factor_joint` factors the joint covariance block by block in closed
-form (chol S, forward substitution for [Pxz; y], P - A A^T, chol of that), entry-major
-(one pass over the runs per entry and term), without forming the stack of bordered 8x8
-matrices: numpy's LAPACK loop over those took 0.3-0.4 ms a step and forming them about
-0.15 ms more. A UKF step over 1000 runs is then about 1 ms of CPU: the block
-factorisation 0.25-0.3 ms, the prediction's unscented transform 0.13 ms, S and Pxz
-(stacked products) 0.13 ms, the closed-form 3x3 factorisation of P 0.05-0.07 ms, the
-sigma points and deviations 0.15 ms, the rest of the update 0.07 ms. That puts the UKF
-batch at about 1 M run-steps/s, over or under the goal from one run to the next on this
-shared machine. numpy's slow cases for stacks of tiny matrices (a small matrix or a row
-broadcast over a stack, stacks of vector-matrix products) are made one 2-D product or one
-contiguous operation on the flattened stack. "previous" is the implementation before
-issue 12 (its KF step took a scalar path on Python floats; its batch paths were separate
-code), loaded from git and measured in the same process, interleaved. Step times and the
-"per CPU second" and "(CPU time)" rows are CPU time of this process; the other rates are
-wall time, which on a machine shared with other jobs also counts the time they held the
+The measurement update of both filters is one routine written with loops over lists of
+entries and traced once per shape into straight-line Python (robotd/unroll.py). Online
+its entries are floats: the KF's update is about 330 arithmetic operations, about 5 us
+traced (14 us in the loops), plus a handful of numpy calls (P + Q, the inputs as rows,
+the posterior back as one array) and building the Estimate (a named tuple); no
+numpy.linalg call is left on the way (one costs 3.5-8 us of Python wrapper and errstate,
+which kept the previous one-implementation KF step at 1.2-1.3x filterpy's). filterpy's KF
+step is about 25 numpy calls with one inverse (its log-likelihood is computed only when
+read). The UKF adds the sigma points, the unscented transform and a traced Cholesky of P.
+In the batch rows the same routines run with one array of 1000 values per entry (about
+200 elementwise operations for the UKF's update, 0.15 ms a step); where the runs share
+one covariance (the KF with a shared dt) its entries stay floats and only the data part
+is per run. The update's outputs are views of one entry-major block that the next step
+reads without a copy, and the UKF's S0 and Pxz are written entry-major by the stacked
+product itself. A UKF step over 1000 runs is then about 0.9-1 ms of CPU: the prediction
+0.17 ms, the factorisation of P 0.03 ms, the redrawn sigma points with hx and the two
+stacked products 0.25 ms, the update 0.15 ms in the routine and 0.08 ms around it. That
+puts the UKF batch at about 1 M run-steps/s, over or under the goal from one run to the
+next on this shared machine. "previous" is the implementation before issue 12 (its KF
+step took a scalar path on Python floats; its batch paths were separate code), loaded
+from git and measured in the same process, interleaved. Step times and the "per CPU
+second" and "(CPU time)" rows are CPU time of this process; the other rates are wall
+time, which on a machine shared with other jobs also counts the time they held the
 cores.
 """
 

@@ -17,7 +17,6 @@ identically online (the daemon), offline (`replay`, ``robotd replay``) and by ca
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Iterator
 from typing import Any
@@ -174,7 +173,7 @@ class Estimator:
                 e = flt.update(z, R, H)
             else:
                 e = flt.update(z, R, _linear_hx(H))
-            yield kind, dataclasses.replace(e, cov=e.cov + B)
+            yield kind, e._replace(cov=e.cov + B)
 
     def set_applied_duty(self, duty: Any) -> None:
         """The duty (n,) applied during the next period, for a filter started mid-stream

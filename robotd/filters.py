@@ -13,37 +13,36 @@ at once (`batch_kf`, `batch_ukf`). ``P`` may keep a shorter leading shape than `
 (one covariance shared by every run) for as long as nothing makes the runs differ.
 
 Both filters reduce a step to the same two pieces: a prediction of (x, P), and the joint
-covariance of (z, x) under that prediction, [[S, Pxz^T], [Pxz, P]] (``_joint`` hands S
-and Pxz); `_correct` then does the measurement update for both, from one Cholesky
-factorisation of that joint covariance bordered by the innovation (`_factor_joint`:
-one LAPACK call online, block by block in closed form over a stack of runs). The
-numerical guards live in `_Filter.predict`, `_correct` and `cholesky` only:
+covariance of (z, x) under that prediction, [[S, Pxz^T], [Pxz, P]]; the measurement
+update for both is one routine, `_measurement_update`, the block Cholesky factorisation
+of that joint covariance (the KF's `_linear_update` forms S and Pxz from H, then calls
+it). The linear algebra is written on lists of entries, floats for one run and arrays for
+a stack of runs, and traced once per shape into straight-line code (`robotd.unroll`).
+The numerical guards live in `_Filter.predict`, `_correct` and `cholesky` only:
 
 - ``dt <= 0`` (or NaN) predicts nothing, per run;
 - a non-finite z never enters the state: that run's update is skipped and flagged;
 - optional chi-square gating on NIS (off by default) rejects a measurement, flagged;
-- P is made exactly symmetric (its lower triangle mirrored) after every predict and
-  update, and the posterior is the Schur complement P - K S K^T whose Cholesky factor
-  exists (positive definite, see `_correct`);
+- P and Q are exactly symmetric (their lower triangle mirrored when set), the update
+  writes the posterior mirrored, and the posterior is the Schur complement P - K S K^T
+  whose Cholesky factor exists (positive definite, see `_measurement_update`);
 - a covariance that Cholesky cannot factor is repaired (eigenvalues clipped, counted in
   ``recoveries``), or a `FilterError` says which matrix failed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-LOG_2PI = math.log(2.0 * math.pi)
+from robotd.unroll import unrolled
 
-#: Corner b of the border in `_correct`'s factorisation (see there): it only has to exceed
-#: the squared norms the border row picks up (y^T S^-1 y and the like); nothing read from
-#: the factor depends on it.
-_BORDER = 1e150
+LOG_2PI = math.log(2.0 * math.pi)
 
 Fx = Callable[..., np.ndarray]
 Hx = Callable[[np.ndarray], np.ndarray]
@@ -67,13 +66,13 @@ class FilterError(np.linalg.LinAlgError):
     """A covariance that stays unusable (not finite or not positive definite) after repair."""
 
 
-@dataclass(frozen=True, eq=False)
-class Estimate:
+class Estimate(NamedTuple):
     """One filter step's posterior over x = [vx, vy, wz] (body frame) and innovation figures.
 
     ``nis`` = y^T S^-1 y and ``loglik`` = log N(z; z_pred, S) (nan when ``skipped``);
     ``gated``: the measurement was rejected by the NIS gate; ``skipped``: it was not finite.
-    In both cases mean/cov are the prediction.
+    In both cases mean/cov are the prediction. Immutable (a named tuple: a filter step
+    makes one, and a frozen dataclass takes twice as long to build).
     """
 
     mean: np.ndarray  # (n,)
@@ -135,95 +134,231 @@ def _repair(A: np.ndarray, floor_rel: float = 1e-12) -> np.ndarray:
     return (V * np.maximum(w, floor_rel * float(w.max()))) @ V.T
 
 
-#: Stacks of at least `_CLOSED_MIN` matrices of at most `_CLOSED_K` rows are factored in
-#: closed form, one elementwise numpy operation per entry of L over the whole stack:
-#: numpy's LAPACK call costs about 0.1-0.3 us per matrix in a stack, the closed form
-#: about 0.03 us for 3 x 3. Single matrices and larger ones go to LAPACK.
-_CLOSED_MIN = 16
-_CLOSED_K = 4
+# --------------------------------------------------------------------------------------
+# The linear algebra, on entries: floats for one run, arrays (one value per run) for many
+# --------------------------------------------------------------------------------------
+#
+# These routines take flat lists of entries and loop as the textbook does; each is used
+# through `unrolled`, which traces it once per size into straight-line code (at these
+# sizes CPython's loop and index overhead is three times the arithmetic). An entry is a
+# float (the online filter) or an array with one value per run (a stack of runs: the
+# same operations, each over all runs at once); a float entry meets array entries where
+# one covariance serves runs with different data.
 
 
-def _closed_cholesky(A: np.ndarray) -> np.ndarray:
-    """Cholesky-Banachiewicz over a stack (..., k, k), reading the lower triangle only:
-    `_cholesky_rows` on the stack turned entry-major (one contiguous pass over the runs
-    per entry and term) and back.
+def _chol(A: list[list[Any]], sqrt: Callable[[Any], Any]) -> list[list[Any]]:
+    """Cholesky-Banachiewicz: the rows of lower L with L L^T = A (row i is L[i, :i+1])
+    for a k x k A given as rows, of which the lower triangle is read.
 
-    A matrix that is not positive definite gets a NaN, infinite or zero pivot, which
-    reaches the last one; `_factor` rejects it. The floating-point errors that produces
-    are expected here, so they are silenced for this block only (no warnings filter).
+    A matrix that is not positive definite gives a pivot L[i][i] that is NaN or not > 0
+    (on floats sqrt or a zero pivot may raise ValueError or ZeroDivisionError instead);
+    `_pivots_ok` checks.
     """
-    k = A.shape[-1]
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        L = _cholesky_rows(A.reshape(-1, k, k).transpose(1, 2, 0))
-    return np.ascontiguousarray(L.transpose(2, 0, 1)).reshape(A.shape)
+    L: list[list[Any]] = []
+    inv: list[Any] = []  # 1 / pivot (a product costs CPython less than a quotient)
+    for i, Ai in enumerate(A):
+        row: list[Any] = []
+        for j in range(i):
+            s = Ai[j]
+            for p in range(j):
+                s = s - row[p] * L[j][p]
+            row.append(s * inv[j])
+        s = Ai[i]
+        for v in row:
+            s = s - v * v
+        d = sqrt(s)
+        row.append(d)
+        inv.append(1.0 / d)
+        L.append(row)
+    return L
 
 
-_FILLED: dict[tuple[int, float], np.ndarray] = {}
+def _forward(L: list[list[Any]], b: list[Any]) -> list[Any]:
+    """L^-1 b by forward substitution (L as rows from `_chol`)."""
+    e: list[Any] = []
+    for row, bi in zip(L, b, strict=True):
+        s = bi
+        for lp, ep in zip(row, e, strict=False):  # row ends in the pivot
+            s = s - lp * ep
+        e.append(s * (1.0 / row[-1]))  # traced, 1 / pivot is the one `_chol` made
+    return e
 
 
-def _filled(k: int, value: float) -> np.ndarray:
-    """A constant vector (k,) of ``value`` (made once; never written to)."""
-    v = _FILLED.get((k, value))
-    if v is None:
-        v = _FILLED[(k, value)] = np.full(k, value)
-    return v
+def _dot(a: list[Any], b: list[Any]) -> Any:
+    s = a[0] * b[0]
+    for p, q in zip(a[1:], b[1:], strict=True):
+        s = s + p * q
+    return s
+
+
+def _measurement_update(
+    x: list[Any],
+    P: list[list[Any]],
+    S0: list[list[Any]],
+    R: list[list[Any]],
+    Pxz: list[list[Any]],
+    y: list[Any],
+    sqrt: Callable[[Any], Any],
+) -> tuple[list[Any], list[list[Any]], list[list[Any]], list[list[Any]], Any, Any, Any]:
+    """Eqs. 26-28 for both filters, on entries: the prediction x (n) and P (n x n), the
+    joint covariance of (z, x) under it, [[S, Pxz^T], [Pxz, P]] with S = S0 + R
+    (m x m) and Pxz (n x m), and the innovation y = z - z_pred (m).
+
+    Block Cholesky of that joint covariance: Ls Ls^T = S, A = Pxz Ls^-T, e = Ls^-1 y and
+    Lp Lp^T = P - A A^T = P - Pxz S^-1 Pxz^T = P - K S K^T, the posterior (the Schur
+    complement). So K y = A e, NIS = |e|^2 and log det S = 2 sum log diag Ls; the gain
+    K = A Ls^-1 is formed only when read. The posterior is a covariance exactly when Lp
+    exists (the joint covariance is positive definite): the property the Joseph form
+    secures in the textbook KF, at no extra products. Returns the posterior mean x + K y
+    and covariance (flat: n + n*n entries, the covariance exactly symmetric, its lower
+    triangle mirrored), the rows of Lp, A and Ls, NIS, and the products of the pivots of
+    Ls (sqrt det S) and Lp: positive and finite when every pivot is (they are square
+    roots, >= 0 or NaN), unless the product itself overflows or underflows.
+    """
+    n = len(x)
+    S = [[a + b for a, b in zip(Si, Ri, strict=True)] for Si, Ri in zip(S0, R, strict=True)]
+    Ls = _chol(S, sqrt)
+    A = [_forward(Ls, row) for row in Pxz]  # rows of Pxz Ls^-T
+    e = _forward(Ls, y)
+    C = [[P[a][b] - _dot(A[a], A[b]) for b in range(a + 1)] for a in range(n)]
+    P_post = [[C[max(i, j)][min(i, j)] for j in range(n)] for i in range(n)]
+    Lp = _chol(P_post, sqrt)
+    x_post = [x[a] + _dot(A[a], e) for a in range(n)]
+    flat = x_post + [v for row in P_post for v in row]
+    return flat, Lp, A, Ls, _dot(e, e), _product(Ls), _product(Lp)
+
+
+def _product(L: list[list[Any]]) -> Any:
+    """The product of a factor's pivots (its determinant)."""
+    d = L[0][0]
+    for row in L[1:]:
+        d = d * row[-1]
+    return d
+
+
+def _pivots_ok(*factors: list[list[Any]]) -> Any:
+    """True (per run, for array entries) where every pivot of these factors (rows from
+    `_chol`) is > 0 and finite; NaN counts as bad."""
+    d = [row[-1] for L in factors for row in L]
+    if all(isinstance(v, float) for v in d):
+        return all(0.0 < v < math.inf for v in d)
+    a = _array(d, (len(d),), np.shape(next(v for v in d if not isinstance(v, float))))
+    return ((a > 0.0) & (a < math.inf)).all(axis=-1)
+
+
+def _positive(d: Any) -> bool:
+    """d (a float or an array) > 0 and finite, everywhere."""
+    if isinstance(d, float):
+        return 0.0 < d < math.inf
+    return bool(((d > 0.0) & (d < math.inf)).all())
+
+
+def _entries(a: np.ndarray, core: int) -> list[Any]:
+    """The entries of a (..., *core shape) (``core`` = 1 or 2 trailing axes) as a list
+    (of rows): floats when a has no leading axes, else one array over the runs
+    (flattened) per entry, rows of one entry-major block (a view, no copy, when a is
+    what `_array` made)."""
+    if a.ndim == core:
+        return a.tolist()
+    shape = a.shape[a.ndim - core :]
+    k = math.prod(shape)
+    E = np.ascontiguousarray(a.reshape(-1, k).T).reshape(*shape, -1)
+    return list(E) if core == 1 else [list(row) for row in E]
+
+
+def _array(entries: list[Any], shape: tuple[int, ...], lead: tuple[int, ...]) -> np.ndarray:
+    """Flat entries back to an array (*lead, *shape); when they are all floats, one
+    array of ``shape`` (shared by every run). A stack is a view of one entry-major block
+    (k, runs), which `_entries` reads back without a copy."""
+    if all(isinstance(v, float) for v in entries):
+        return np.array(entries).reshape(shape)
+    block = np.empty((len(entries), math.prod(lead)))
+    for row, v in zip(block, entries, strict=True):
+        row[...] = v
+    return block.T.reshape(*lead, *shape)
+
+
+def _lower(rows: list[list[Any]], lead: tuple[int, ...]) -> np.ndarray:
+    """Rows of a lower-triangular factor (from `_chol`) as an array (*lead, k, k)."""
+    k = len(rows)
+    return _array([rows[i][j] if j <= i else 0.0 for i in range(k) for j in range(k)], (k, k), lead)
+
+
+#: Matrices of at most this many rows are factored by the unrolled `_chol`.
+_UNROLLED_K = 6
 
 
 def _factor(a: np.ndarray) -> np.ndarray | None:
     """The Cholesky factor of a (stack of) matrices, or None when any failed.
 
-    LAPACK passes NaN (and an infinite pivot) through without an error, so a factor whose
-    diagonal is not finite counts as failed too; the closed form also passes a zero last
-    pivot, so its last pivots must be positive (a bad pivot anywhere else makes the last
-    one NaN).
+    Matrices of at most `_UNROLLED_K` rows are factored by the unrolled `_chol` (floats
+    for one matrix, one array per entry for a stack: numpy's LAPACK call costs 3-5 us of
+    wrapper for one matrix and about 0.1-0.3 us per matrix of a stack, the unrolled
+    routine about 0.5 us and 0.03 us); larger ones by LAPACK, which passes NaN (and an
+    infinite pivot) through without an error, so a factor whose diagonal is not finite
+    counts as failed too.
     """
     k = a.shape[-1]
-    if a.ndim > 2 and k <= _CLOSED_K and a.size >= _CLOSED_MIN * k * k:
-        L = _closed_cholesky(a)
-        if not (L[..., -1, -1] > 0).all():
-            return None
-    else:
-        try:
-            L = np.linalg.cholesky(a)
-        except np.linalg.LinAlgError:
-            return None
+    if k <= _UNROLLED_K:
+        chol = unrolled(_chol, ((k, k),))
+        if a.ndim == 2:
+            try:
+                rows = chol(a.tolist(), math.sqrt)
+            except (ValueError, ZeroDivisionError):
+                return None
+        else:
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                rows = chol(_entries(a, 2), np.sqrt)
+        ok = _positive(_product(rows)) or np.all(_pivots_ok(rows))
+        return _lower(rows, a.shape[:-2]) if ok else None
+    try:
+        L = np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        return None
     d = L.diagonal(0, -2, -1)
     return L if np.count_nonzero(np.isfinite(d)) == d.size else None
 
 
-def cholesky(
-    A: np.ndarray, name: str = "matrix", core: int | None = None
-) -> tuple[np.ndarray, int]:
+def _repaired(A: np.ndarray, name: str) -> tuple[np.ndarray, int]:
+    """A (k, k) or a stack, with each matrix that cannot be factored repaired
+    (symmetrised from its lower triangle, eigenvalues clipped to 1e-12 of the largest),
+    and how many were; `FilterError` naming ``name`` when one is not finite or stays
+    unfactorable."""
+    k = A.shape[-1]
+    flat = np.array(A, dtype=float).reshape(-1, k, k)
+    repaired = 0
+    for i, a in enumerate(flat):
+        if _factor(a) is None:
+            lower = np.tril(a)
+            if not np.isfinite(lower).all():
+                raise FilterError(f"{name} is not finite: {lower.tolist()}")
+            flat[i] = _repair(lower + np.tril(lower, -1).T)
+            if _factor(flat[i]) is None:
+                raise FilterError(f"{name} is not positive definite and could not be repaired")
+            repaired += 1
+    return flat.reshape(A.shape), repaired
+
+
+def cholesky(A: np.ndarray, name: str = "matrix") -> tuple[np.ndarray, int]:
     """Lower L with L L^T = A for every matrix of a stack (..., k, k), and how many were repaired.
 
     A matrix that cannot be factored is repaired (symmetrised, eigenvalues clipped to
-    1e-12 of the largest); when ``core`` is given only its leading core x core block is a
-    covariance and is repaired, the rest is a fixed border. Raises `FilterError` naming
-    ``name`` when a matrix is not finite or stays unfactorable. Only the lower triangle is
-    read.
+    1e-12 of the largest). Raises `FilterError` naming ``name`` when a matrix is not
+    finite or stays unfactorable. Only the lower triangle is read.
     """
     L = _factor(A)
     if L is not None:
         return L, 0
-    k = A.shape[-1]
-    c = k if core is None else core
-    flat = np.array(A, dtype=float).reshape(-1, k, k)
-    out = np.empty_like(flat)
-    repaired = 0
-    for i, a in enumerate(flat):
-        Li = _factor(a)
-        if Li is None:
-            lower = np.tril(a[:c, :c])
-            if not np.isfinite(lower).all():
-                raise FilterError(f"{name} is not finite: {lower.tolist()}")
-            a = a.copy()
-            a[:c, :c] = _repair(lower + np.tril(lower, -1).T)
-            Li = _factor(a)
-            if Li is None:
-                raise FilterError(f"{name} is not positive definite and could not be repaired")
-            repaired += 1
-        out[i] = Li
-    return out.reshape(A.shape), repaired
+    fixed, repaired = _repaired(A, name)
+    L = _factor(fixed)
+    if L is None:  # pragma: no cover - each matrix factored alone just now
+        raise FilterError(f"{name} is not positive definite and could not be repaired")
+    return L, repaired
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def _as_matrix(M: Any, shape: tuple[int, int], name: str) -> np.ndarray:
@@ -250,8 +385,23 @@ def _as_noise(R: Any, lead: tuple[int, ...], m: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------
-# The one measurement update
+# The one measurement update, with its guards
 # --------------------------------------------------------------------------------------
+
+
+class _Posterior(NamedTuple):
+    """What `_correct` hands back (entries as `_entries` gives them)."""
+
+    x: np.ndarray  # (..., n)
+    P: np.ndarray  # (..., n, n) or (n, n) when shared
+    L: Any  # chol(P): rows of entries, an array, or None (not known)
+    A: list[list[Any]]  # rows of Pxz Ls^-T (the gain is A Ls^-1)
+    Ls: list[list[Any]]  # rows of chol(S)
+    nis: Any  # float or (...)
+    loglik: Any  # float or (...)
+    gated: Any = None  # (...) bool or None: no run was
+    skipped: Any = None
+    repaired: int = 0
 
 
 def _T(A: np.ndarray) -> np.ndarray:
@@ -260,240 +410,203 @@ def _T(A: np.ndarray) -> np.ndarray:
     return A.swapaxes(-1, -2) if A.ndim <= 2 else np.ascontiguousarray(A.swapaxes(-1, -2))
 
 
-def _vecmat(v: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """v (..., a) times M (a, b) or (..., a, b) -> (..., b)."""
-    return v.dot(M) if M.ndim == 2 else np.einsum("...i,...ij->...j", v, M)
-
-
-def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """M (a, b) or (..., a, b) times v (..., b) -> (..., a)."""
-    return v.dot(M.T) if M.ndim == 2 else np.einsum("...ij,...j->...i", M, v)
-
-
-#: What `_correct` returns: posterior x, P and chol(P) (None when not known), y, S, the
-#: gain's factors (A, Ls) with K = A Ls^-1, nis, loglik, gated, skipped (None: no run was)
-#: and how many matrices were repaired.
-_Posterior = tuple[
-    np.ndarray, np.ndarray, "np.ndarray | None", np.ndarray, np.ndarray,
-    tuple[np.ndarray, np.ndarray], np.ndarray, np.ndarray, "np.ndarray | None",
-    "np.ndarray | None", int,
-]  # fmt: skip
-
-
-def _plus_noise(C: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """C + R for a new C (..., m, m) and R (m, m) or one per run; a shared R is added to
-    the flattened stack (numpy adds an (m, m) to a stack in m-element pieces, several
-    times slower)."""
-    if R.ndim == 2 and C.ndim > 2:
-        flat = C.reshape(*C.shape[:-2], -1)
-        flat += R.reshape(-1)
-        return C
-    return C + R
-
-
-_TEMPLATES: dict[tuple[int, int, bool], np.ndarray] = {}
-
-
-def _bordered(
-    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, y: np.ndarray, shared: bool
-) -> np.ndarray:
-    """The matrix `_correct` factors: the joint covariance of (z, x) bordered by y,
-    [[S, Pxz^T, y], [Pxz, P, 0], [y^T, 0, b]] ((..., m+n+1, m+n+1), one per run), or by
-    an identity when one S serves runs with different y (``shared``),
-    [[S, Pxz^T, I], [Pxz, P, 0], [I, 0, b I]] ((..., 2m+n, 2m+n)). Lower triangle only."""
+def _joint_repaired(
+    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, name: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """S, Pxz and P with every run's joint covariance [[S, Pxz^T], [Pxz, P]] that is not
+    positive definite repaired (`_repaired`), and how many were."""
     m, n = S.shape[-1], P.shape[-1]
-    k = m + n
-    C = _TEMPLATES.get((m, n, shared))
-    if C is None:  # the constant part: zeros and the border (made once per shape)
-        extra = m if shared else 1
-        C = np.zeros((k + extra, k + extra))
-        if shared:
-            C[k:, :m] = np.eye(m)
-        C[k:, k:] = _BORDER * np.eye(extra)
-        _TEMPLATES[(m, n, shared)] = C
-    if S.ndim == Pxz.ndim == P.ndim == 2 and (shared or y.ndim == 1):  # one matrix
-        J = C.copy()
-        J[:m, :m] = S
-        J[m:k, :m] = Pxz
-        J[m:k, m:k] = P
-        if not shared:
-            J[k, :m] = y
-        return J
-    # the runs' shape: each of S, Pxz, P (and y unless shared) has it or none
-    lead = max(S.shape[:-2], Pxz.shape[:-2], P.shape[:-2], () if shared else y.shape[:-1], key=len)
-    J = np.broadcast_to(C, (*lead, *C.shape)).copy()
+    lead = max(S.shape[:-2], Pxz.shape[:-2], P.shape[:-2], key=len)
+    J = np.empty((*lead, m + n, m + n))
     J[..., :m, :m] = S
-    J[..., m:k, :m] = Pxz
-    J[..., m:k, m:k] = P
-    if not shared:
-        J[..., k, :m] = y
-    return J
+    J[..., m:, :m] = Pxz
+    J[..., :m, m:] = _T(np.broadcast_to(Pxz, (*lead, n, m)))
+    J[..., m:, m:] = P
+    J, repaired = _repaired(J, name)
+    return J[..., :m, :m], J[..., m:, :m], J[..., m:, m:], repaired
 
 
-def _cholesky_rows(A: np.ndarray) -> np.ndarray:
-    """Cholesky-Banachiewicz of matrices stored entry-major, A (k, k, runs) -> L (k, k,
-    runs), reading the lower triangle only; a NaN, infinite or zero pivot reaches the
-    last one (the caller checks it; the caller silences the floating-point errors)."""
-    k = A.shape[0]
-    L = np.zeros(A.shape)
-    for j in range(k):
-        s = A[j, j]
-        for p in range(j):
-            s = s - L[j, p] * L[j, p]
-        d = np.sqrt(s)
-        L[j, j] = d
-        if j + 1 < k:
-            t = A[j + 1 :, j]
-            for p in range(j):
-                t = t - L[j + 1 :, p] * L[j, p]
-            L[j + 1 :, j] = t * (1.0 / d)
-    return L
+def _linear_joint(
+    x: list[Any], P: list[list[Any]], H: list[list[Any]], z: list[Any]
+) -> tuple[list[list[Any]], list[list[Any]], list[Any]]:
+    """The KF's joint covariance under z = H x + v (eqs. 26-27), on entries: S0 = H P H^T
+    (m x m), Pxz = P H^T (n x m) and the innovation y = z - H x (m); P's lower triangle
+    is read."""
+    n = len(x)
+    Pl = [[P[max(a, b)][min(a, b)] for b in range(n)] for a in range(n)]
+    Pxz = [[_dot(Pl[a], Hi) for Hi in H] for a in range(n)]
+    S0 = [[_dot(Hi, [Pxz[b][j] for b in range(n)]) for j in range(len(H))] for Hi in H]
+    y = [zi - _dot(Hi, x) for zi, Hi in zip(z, H, strict=True)]
+    return S0, Pxz, y
 
 
-def _block_factor(
-    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, y: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """`_factor_joint` block by block over a stack of runs, in closed form: Ls = chol(S),
-    X = [Pxz; y^T] Ls^-T by forward substitution, the Schur complement C = P - A A^T
-    (A = X's first n rows; P - K S K^T) and Lp = chol(C). C is the posterior (positive
-    definite, as Lp exists). The same factor as LAPACK's of the bordered matrix
-    (`_bordered`) without forming it. The work is done entry-major (the stack seen as
-    (a, b, runs): one pass over the runs per entry and term) and the results handed back
-    as views in the stack's layout. None
-    when a pivot of Ls or Lp is not positive and finite (the caller then takes the
-    guarded path)."""
-    m, n = S.shape[-1], P.shape[-1]
-    lead = S.shape[:-2]
-    St = S.reshape(-1, m, m).transpose(1, 2, 0)  # entry-major views: each entry read once
-    runs = St.shape[2]
-    Bt = np.empty((m, n + 1, runs))  # column i of [Pxz; y^T], entry-major
-    Bt[:, :n] = np.broadcast_to(Pxz, (*lead, n, m)).reshape(runs, n, m).transpose(2, 1, 0)
-    Bt[:, n] = y.reshape(runs, m).T
-    Pt = np.broadcast_to(P, (*lead, n, n)).reshape(runs, n, n).transpose(1, 2, 0)
-    X = np.empty(Bt.shape)
-    C = np.empty(Pt.shape)
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        Ls = _cholesky_rows(St)
-        for i in range(m):
-            t = Bt[i]
-            for p in range(i):
-                t = t - X[p] * Ls[i, p]
-            X[i] = t * (1.0 / Ls[i, i])
-        for b in range(n):  # lower triangle of P - A A^T, then its mirror
-            C[b:, b] = Pt[b:, b] - (X[:, b:n] * X[:, b, None]).sum(axis=0)
-            C[b, b + 1 :] = C[b + 1 :, b]
-        Lp = _cholesky_rows(C)
-    last = np.concatenate([Ls[-1, -1], Lp[-1, -1]])
-    if not ((last > 0) & (last < np.inf)).all():
-        return None
-    back = (2, 0, 1)  # Ls, X and Lp as views (read a few times), C contiguous (kept)
+def _linear_update(
+    x: list[Any],
+    P: list[list[Any]],
+    H: list[list[Any]],
+    R: list[list[Any]],
+    z: list[Any],
+    sqrt: Callable[[Any], Any],
+) -> Any:
+    """The KF's measurement update: `_linear_joint`, then `_measurement_update`."""
+    S0, Pxz, y = _linear_joint(x, P, H, z)
+    return _measurement_update(x, P, S0, R, Pxz, y, sqrt)
+
+
+def _linear_joint_sqrt(x: Any, P: Any, H: Any, z: Any, sqrt: Any) -> Any:
+    return _linear_joint(x, P, H, z)  # the signature `unrolled` calls
+
+
+Arrays = tuple[np.ndarray, np.ndarray, np.ndarray]
+#: What a filter's ``_correction`` hands `_correct`: routine, inputs, inputs as floats.
+Correction = tuple[Callable[..., Any], tuple[np.ndarray, ...], "tuple[list[Any], ...] | None"]
+
+
+def _linear_joint_arrays(args: tuple[np.ndarray, ...]) -> Arrays:
+    """(S0, Pxz, y) as arrays for `_linear_update`'s inputs (x, P, H, R, z)."""
+    x, P, H, _, z = args
+    n, m = x.shape[-1], z.shape[-1]
+    lead = x.shape[:-1]
+    ents = (_entries(x, 1), _entries(P, 2), _entries(H, 2), _entries(z, 1))
+    with np.errstate(invalid="ignore", over="ignore"):
+        S0, Pxz, y = _routine(_linear_joint_sqrt, n, m)(*ents, np.sqrt)
     return (
-        Ls.transpose(back).reshape(S.shape),
-        X.transpose(2, 1, 0).reshape(*lead, n + 1, m),
-        Lp.transpose(back).reshape(*lead, n, n),
-        np.ascontiguousarray(C.transpose(back)).reshape(*lead, n, n),
+        _array([v for row in S0 for v in row], (m, m), lead),
+        _array([v for row in Pxz for v in row], (n, m), lead),
+        _array(y, (m,), lead),
     )
 
 
-def _factor_joint(
-    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, y: np.ndarray, shared: bool, name: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """The Cholesky factor L of the bordered joint covariance (`_bordered`) in the pieces
-    `_correct` reads: Ls = L[:m, :m], X = L[m:, :m], Lp = L[m:k, m:k], and the posterior
-    Lp Lp^T; and how many matrices were repaired.
+def _given_joint(args: tuple[np.ndarray, ...]) -> Arrays:
+    """(S0, Pxz, y) of `_measurement_update`'s inputs (x, P, S0, R, Pxz, y)."""
+    return args[2], args[4], args[5]
 
-    One LAPACK call online (one matrix). A stack of runs with blocks of at most
-    `_CLOSED_K` rows is factored block by block in closed form (`_block_factor`: numpy's
-    LAPACK loop costs about 0.3 us per 8 x 8 matrix, and forming the bordered stack as
-    much again); where that meets a bad pivot, and for everything else, `cholesky`
-    factors the bordered matrix with the repair guard.
-    """
-    m, n = S.shape[-1], P.shape[-1]
-    if (
-        not shared and S.ndim > 2 and max(m, n) <= _CLOSED_K
-        and S.size >= _CLOSED_MIN * m * m
-    ):  # fmt: skip
-        got = _block_factor(S, Pxz, P, y)
-        if got is not None:
-            return (*got, 0)
-    k = m + n
-    L, repaired = cholesky(_bordered(S, Pxz, P, y, shared), name, core=k)
-    if L.ndim == 2:
-        Lp = L[m:k, m:k]
-        return L[:m, :m], L[m:, :m], Lp, symmetrise(Lp.dot(Lp.T)), repaired
-    Lp = L[..., m:k, m:k]
-    return L[..., :m, :m], L[..., m:, :m], Lp, symmetrise(Lp @ _T(Lp)), repaired
+
+_ROUTINES: dict[tuple[Any, ...], Callable[..., Any]] = {}
+
+
+def _routine(fn: Callable[..., Any], n: int, m: int) -> Callable[..., Any]:
+    """One of the update routines unrolled for n states and m measurements (made once)."""
+    key = (fn, n, m)
+    f = _ROUTINES.get(key)
+    if f is None:
+        shapes = {
+            _measurement_update: ((n,), (n, n), (m, m), (m, m), (n, m), (m,)),
+            _linear_update: ((n,), (n, n), (m, n), (m, m), (m,)),
+            _linear_joint_sqrt: ((n,), (n, n), (m, n), (m,)),
+        }[fn]
+        f = _ROUTINES[key] = unrolled(fn, shapes)
+    return f
+
+
+#: How many trailing axes an entry of each routine input has (x: 1, P: 2, ...).
+_CORES = {
+    _measurement_update: (1, 2, 2, 2, 2, 1),
+    _linear_update: (1, 2, 2, 2, 1),
+}
+#: The joint (S0, Pxz, y) of each routine's inputs, as arrays.
+_JOINTS: dict[Any, Callable[[tuple[np.ndarray, ...]], Arrays]] = {
+    _measurement_update: _given_joint,
+    _linear_update: _linear_joint_arrays,
+}
 
 
 def _correct(
-    x: np.ndarray,
-    P: np.ndarray,
-    S: np.ndarray,
-    Pxz: np.ndarray,
-    y: np.ndarray,
+    routine: Callable[..., Any],
+    args: tuple[np.ndarray, ...],
+    rows: tuple[list[Any], ...] | None,
     nis_gate: float | None,
     name: str,
-    L_prior: np.ndarray | None,
+    L_prior: Any,
 ) -> _Posterior:
-    """The measurement update of both filters (eqs. 26-28), with its guards.
+    """The measurement update of both filters with its guards: ``routine`` (the KF's
+    `_linear_update` or the UKF's `_measurement_update`) on the entries of ``args``:
+    the prediction x (..., n) and P (..., n, n), then the model, with the measurement
+    noise R (m, m) or one per run fourth, and last the data (z or y, (..., m)) whose
+    finiteness decides which runs are skipped; chol(P) when known (``L_prior``). For
+    one run (x (n,)) ``rows`` are the same inputs as floats.
 
-    Inputs: the prediction x (..., n), P (..., n, n); S (..., m, m) (with R) and Pxz
-    (..., n, m), which with P make the joint covariance of (z, x) under the prediction,
-    J = [[S, Pxz^T], [Pxz, P]]; the innovation y = z - z_pred (..., m); chol(P) when
-    known (``L_prior``).
+    Inputs other than x and the data may lack the leading axes (one covariance for every
+    run): their entries are then floats and the covariance part of the update is done
+    once for all runs. One run (x (n,)) is done on floats throughout.
 
-    One Cholesky factorisation of J, bordered by the innovation y = z - zp,
-    [[S, Pxz^T, y], [Pxz, P, 0], [y^T, 0, b]] = L L^T, gives every factor at once:
-    L = [[Ls, 0, 0], [A, Lp, 0], [e^T, ., .]] with Ls Ls^T = S, A = Pxz Ls^-T,
-    e = Ls^-1 y and Lp Lp^T = P - Pxz S^-1 Pxz^T = P - K S K^T, the posterior (the Schur
-    complement). So K y = Pxz S^-1 y = A e, NIS = |e|^2 and log det S = 2 sum log diag Ls
-    (K = A Ls^-1 itself is formed only when read). The corner b only has to keep the last
-    entry positive; nothing else depends on it. The posterior Lp Lp^T is positive
-    semi-definite by construction, which is what the Joseph form secures in the textbook
-    KF; unlike the Joseph form it costs no extra products. `_factor_joint` does it with one
-    LAPACK call for one matrix and block by block over a stack (the same factor).
-
-    When J is shared by runs with different y (the KF's covariance does not depend on the
-    data), the border is an identity block instead, [[S, Pxz^T, I], [Pxz, P, 0],
-    [I, 0, b I]], whose first columns end in Ls^-T: then e = Ls^-1 y for every run from
-    that one factorisation.
-
-    A run whose z is not finite is skipped (its y counts as 0; nis, loglik nan); a run over
-    the NIS gate is gated. Both keep the prediction.
+    A joint covariance that is not positive definite is repaired (counted) and the
+    update done again (`_JOINTS` gives its S0, Pxz and y), or `FilterError` says which
+    covariance is not finite. A run whose data is not finite is skipped (nis, loglik
+    nan); a run over the NIS gate is gated. Both keep the prediction.
     """
-    m, n = y.shape[-1], x.shape[-1]
+    x, P, R, data = args[0], args[1], args[3], args[-1]
+    n, m = x.shape[-1], R.shape[-1]
+    update = _routine(routine, n, m)
+    if rows is not None:  # one run, every entry a float: the common case, nothing to reject
+        try:
+            flat, Lp, A, Ls, nis, det_Ls, det_Lp = update(*rows, math.sqrt)
+        except (ValueError, ZeroDivisionError):  # sqrt(< 0), a zero pivot
+            det_Ls = math.nan
+        if (
+            0.0 < det_Ls < math.inf and 0.0 < det_Lp < math.inf and nis < math.inf
+            and (nis_gate is None or nis <= nis_gate)
+        ):  # fmt: skip
+            post = np.array(flat)
+            loglik = -0.5 * (nis + m * LOG_2PI) - math.log(det_Ls)
+            return _Posterior(post[:n], post[n:].reshape(n, n), Lp, A, Ls, nis, loglik)
+    lead = x.shape[:-1]
+    cores = _CORES[routine]
+    entries = [_entries(a, core) for a, core in zip(args, cores, strict=True)]
+    # one covariance for every run: its entries are floats, and stay floats under math.sqrt
+    shared = all(a.ndim == c for a, c in zip(args[1:-1], cores[1:-1], strict=True))
+    repaired = 0
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        got = None
+        if shared:
+            with contextlib.suppress(ValueError, ZeroDivisionError):  # sqrt(< 0), a zero pivot
+                got = update(*entries, math.sqrt)
+        else:
+            got = update(*entries, np.sqrt)
+        if got is not None and _positive(got[5]) and _positive(got[6]):
+            half_logdet = np.log(got[5])  # every pivot positive and finite
+        else:
+            if got is None or not np.all(_pivots_ok(got[3], got[1])):
+                S0, Pxz, y = _JOINTS[routine](args)
+                S, Pxz, P_fixed, repaired = _joint_repaired(S0 + R, Pxz, P, name)
+                fixed = (_entries(P_fixed, 2), _entries(S, 2), [[0.0] * m] * m, _entries(Pxz, 2))
+                got = _routine(_measurement_update, n, m)(
+                    entries[0], *fixed, _entries(y, 1), np.sqrt
+                )
+                if not np.all(_pivots_ok(got[3], got[1])):
+                    raise FilterError(f"{name} is not positive definite and could not be repaired")
+            half_logdet = np.log(_array([row[-1] for row in got[3]], (m,), lead)).sum(axis=-1)
+        flat, Lp, A, Ls, nis, _, _ = got
+    nis = np.broadcast_to(nis, lead)
+    loglik = -0.5 * (nis + m * LOG_2PI) - half_logdet
+    x_post = _array(flat[:n], (n,), lead)
+    P_post = _array(flat[n:], (n, n), lead)
     finite = None
-    if np.count_nonzero(np.isfinite(y)) != y.size:
-        finite = np.isfinite(y).all(axis=-1)
-        y = np.where(finite[..., None], y, 0.0)
-    shared = S.ndim - 2 < y.ndim - 1  # one S for runs with different y
-    Ls, X, Lp, P_post, repaired = _factor_joint(S, Pxz, P, y, shared, name)
-    if X.ndim == 2 and not shared:
-        A, e = X[:n], X[n]
-    else:
-        A = X[..., :n, :]
-        e = _vecmat(y, X[..., n:, :]) if shared else X[..., n, :]  # Ls^-1 y
-    ones = _filled(m, 1.0)
-    nis = (e * e).dot(ones)
-    loglik = -0.5 * (nis + m * LOG_2PI) - np.log(Ls.diagonal(0, -2, -1)).dot(ones)
-    x_post = x + _matvec(A, e)  # x + K y
-    if nis_gate is None:
-        if finite is None:
-            return x_post, P_post, Lp, y, S, (A, Ls), nis, loglik, None, None, repaired
-        accepted = finite
-    else:
-        accepted = nis <= nis_gate if finite is None else finite & (nis <= nis_gate)
-        if accepted.all():
-            return x_post, P_post, Lp, y, S, (A, Ls), nis, loglik, None, None, repaired
-    skipped = np.zeros(nis.shape, dtype=bool) if finite is None else ~finite
+    if not np.isfinite(nis).all():
+        finite = np.isfinite(data).all(axis=-1)  # a run with a non-finite z is skipped
+        if finite.all():
+            finite = None
+    if finite is None and (nis_gate is None or np.all(nis <= nis_gate)):
+        return _Posterior(x_post, P_post, Lp, A, Ls, nis, loglik, repaired=repaired)
+    accepted = np.ones(lead, dtype=bool) if nis_gate is None else np.asarray(nis <= nis_gate)
+    skipped = np.zeros(lead, dtype=bool)
+    if finite is not None:
+        accepted = accepted & finite
+        skipped = ~finite
     gated = ~(accepted | skipped)
     rejected = ~accepted
-    x_post = np.where(rejected[..., None], x, x_post)
-    P_post = np.where(rejected[..., None, None], P, P_post)
-    L_post = None if L_prior is None else np.where(rejected[..., None, None], L_prior, Lp)
-    nis = np.where(skipped, np.nan, nis)
-    loglik = np.where(skipped, np.nan, loglik)
-    return x_post, P_post, L_post, y, S, (A, Ls), nis, loglik, gated, skipped, repaired
+    L_post = None
+    if L_prior is not None:
+        prior = L_prior if isinstance(L_prior, np.ndarray) else _lower(L_prior, lead)
+        L_post = np.where(rejected[..., None, None], prior, _lower(Lp, lead))
+    return _Posterior(
+        np.where(rejected[..., None], x, x_post),
+        np.where(rejected[..., None, None], P, P_post),
+        L_post, A, Ls,
+        np.where(skipped, np.nan, nis),
+        np.where(skipped, np.nan, loglik),
+        gated, skipped, repaired,
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
@@ -518,42 +631,84 @@ class _Filter:
         self.dim_z = dim_z
         self.x = x
         self.P = P
-        self.Q = _as_matrix(Q, (n, n), "Q")
-        self.R = _as_matrix(R, (dim_z, dim_z), "R")
+        self.Q = Q
+        self.R = R
         #: Chi-square gate on NIS; None = off (the default).
         self.nis_gate: float | None = None
         #: How many times a covariance had to be repaired to factor it (summed over runs).
         self.recoveries = 0
-        #: Innovation and its covariance of the last update (the gain: `K`).
-        self.y = np.zeros(dim_z)
-        self.S = np.eye(dim_z)
-        self._gain: tuple[np.ndarray, np.ndarray] = (np.zeros((n, dim_z)), np.eye(dim_z))
+        #: The last update's routine and inputs (for `y` and `S`).
+        self._last: tuple[Callable[..., Any], tuple[np.ndarray, ...]] | None = None
+        self._gain: tuple[list[list[Any]], list[list[Any]], tuple[int, ...]] | None = None
         self._what = f"{self._name} covariance"
+
+    @property
+    def y(self) -> np.ndarray:
+        """Innovation z - z_pred of the last update (..., m), formed when read."""
+        if self._last is None:
+            return np.zeros(self.dim_z)
+        routine, args = self._last
+        return _JOINTS[routine](args)[2]
+
+    @property
+    def S(self) -> np.ndarray:
+        """Innovation covariance of the last update (..., m, m), formed when read."""
+        if self._last is None:
+            return np.eye(self.dim_z)
+        routine, args = self._last
+        return _JOINTS[routine](args)[0] + args[3]
 
     @property
     def K(self) -> np.ndarray:
         """Kalman gain Pxz S^-1 of the last update (..., n, m), formed when read."""
-        A, Ls = self._gain
+        if self._gain is None:
+            return np.zeros((self.dim_x, self.dim_z))
+        A_rows, Ls_rows, lead = self._gain
+        A = _array([v for row in A_rows for v in row], (len(A_rows), len(Ls_rows)), lead)
+        Ls = _lower(Ls_rows, lead)
         return np.linalg.solve(Ls.swapaxes(-1, -2), A.swapaxes(-1, -2)).swapaxes(-1, -2)
 
     @property
     def P(self) -> np.ndarray:
-        """State covariance (..., n, n)."""
+        """State covariance (..., n, n), exactly symmetric (set: its lower triangle mirrored)."""
         return self._P
 
     @P.setter
-    def P(self, value: np.ndarray) -> None:
-        self._P = value
-        self._L: np.ndarray | None = None  # chol(P) when known
+    def P(self, value: Any) -> None:
+        self._P = symmetrise(np.asarray(value, dtype=float))
+        self._L: Any = None  # chol(P) when known: an array or rows of entries
+
+    @property
+    def R(self) -> np.ndarray:
+        """Measurement noise (m, m) of an update (read-only: assign a new one)."""
+        return self._R
+
+    @R.setter
+    def R(self, value: Any) -> None:
+        self._R = _read_only(_as_matrix(value, (self.dim_z, self.dim_z), "R"))
+        self._R_rows = self._R.tolist()
+
+    def _noise_rows(self, R: np.ndarray) -> list[list[float]]:
+        """R as rows of floats (the filter's own made once)."""
+        return self._R_rows if R is self._R else R.tolist()
+
+    @property
+    def Q(self) -> np.ndarray:
+        """Process noise (n, n) of a step, exactly symmetric (set: its lower triangle mirrored)."""
+        return self._Q
+
+    @Q.setter
+    def Q(self, value: Any) -> None:
+        self._Q = symmetrise(_as_matrix(value, (self.dim_x, self.dim_x), "Q"))
 
     def _propagate(self, dt: Any, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The prediction (x, P) of every run over dt (...) with process noise Q."""
         raise NotImplementedError
 
-    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(S, Pxz, zp) under the prediction: the innovation covariance S (..., m, m)
-        (with R), the cross-covariance Pxz (..., n, m) of x and z, and the predicted
-        measurement zp (..., m)."""
+    def _correction(self, z: np.ndarray, R: np.ndarray, model: Any) -> Correction:
+        """The update routine, its inputs (see `_correct`) and, for one run, the inputs
+        as rows of floats, for measurement z (..., m) with noise R under ``model``
+        (None: the filter's own)."""
         raise NotImplementedError
 
     def predict(self, dt: Any = 1.0, Q: np.ndarray | None = None) -> None:
@@ -562,6 +717,19 @@ class _Filter:
 
         ``Q`` is this step's process noise (n, n) or one per run (..., n, n); default ``self.Q``.
         """
+        if Q is None:
+            Qk = self._Q
+        else:
+            Qk = np.asarray(Q, dtype=float)
+            if Qk.shape[-2:] != (self.dim_x, self.dim_x):
+                raise ValueError(
+                    f"Q must have shape (..., {self.dim_x}, {self.dim_x}), got {Qk.shape}"
+                )
+            Qk = symmetrise(Qk)
+        self._predict(dt, Qk)
+
+    def _predict(self, dt: Any, Qk: np.ndarray) -> None:
+        """`predict` with a Q known to be exactly symmetric."""
         moving = None
         if isinstance(dt, (int, float)):
             if not dt > 0:
@@ -571,12 +739,13 @@ class _Filter:
             moving = dt > 0
             if not moving.any():
                 return
-        x, P = self._propagate(dt, self.Q if Q is None else np.asarray(Q, dtype=float))
+        x, P = self._propagate(dt, Qk)  # P exactly symmetric, as P and Q are
         if moving is not None and not moving.all():
             x = np.where(moving[..., None], x, self.x)
-            P = np.where(moving[..., None, None], P, self.P)
+            P = np.where(moving[..., None, None], P, self._P)
         self.x = x
-        self.P = P
+        self._P = P
+        self._L = None
 
     def _update(self, z: Any, R: Any, model: Any) -> _Posterior:
         zz = np.asarray(z, dtype=float)
@@ -585,13 +754,14 @@ class _Filter:
         m = Rm.shape[-1]
         if zz.shape != (*lead, m):
             raise ValueError(f"measurement must have shape {(*lead, m)}, got {zz.shape}")
-        S, Pxz, zp = self._joint(Rm, model)
-        post = _correct(self.x, self.P, S, Pxz, zz - zp, self.nis_gate, self._what, self._L)
-        self.x = post[0]
-        self.P = post[1]
-        self._L = post[2]
-        self.y, self.S, self._gain = post[3], post[4], post[5]
-        self.recoveries += post[10]
+        routine, args, rows = self._correction(zz, Rm, model)
+        self._last = (routine, args)
+        post = _correct(routine, args, rows, self.nis_gate, self._what, self._L)
+        self.x = post.x
+        self._P = post.P
+        self._L = post.L
+        self._gain = (post.A, post.Ls, lead)
+        self.recoveries += post.repaired
         return post
 
     def update_runs(self, z: Any, R: Any = None, model: Any = None) -> Estimates:
@@ -600,23 +770,22 @@ class _Filter:
         ``R`` (m, m), or one per run (..., m, m), and ``model`` (the KF's H, the UKF's hx)
         replace the filter's own for this step, with their own measurement dimension m.
         """
-        x, P, _, _, _, _, nis, loglik, gated, skipped, _ = self._update(z, R, model)
-        none = np.zeros(nis.shape, dtype=bool)
+        post = self._update(z, R, model)
+        none = np.zeros(np.shape(post.nis), dtype=bool)
         return Estimates(
-            x,
-            P,
-            nis,
-            loglik,
-            none if gated is None else gated,
-            none if skipped is None else skipped,
+            post.x,
+            post.P,
+            np.asarray(post.nis),
+            np.asarray(post.loglik),
+            none if post.gated is None else post.gated,
+            none if post.skipped is None else post.skipped,
         )
 
     def _estimate(self, post: _Posterior) -> Estimate:
-        x, P, _, _, _, _, nis, loglik, gated, skipped, _ = post
-        return Estimate(
-            x, P, float(nis), float(loglik),
-            gated is not None and bool(gated), skipped is not None and bool(skipped),
-        )  # fmt: skip
+        x, P, _, _, _, nis, loglik, gated, skipped, _ = post
+        if gated is None:
+            return Estimate(x, P, nis, loglik)
+        return Estimate(x, P, float(nis), float(loglik), bool(gated), bool(skipped))
 
     def update(self, z: Any, R: Any = None) -> Estimate:
         """Correct with measurement z (dim_z,) (``R``: this step's noise); the posterior."""
@@ -653,37 +822,38 @@ class KalmanFilter(_Filter):
         self.F = _as_matrix(F, (n, n), "F")
         self.H = _as_matrix(Hm, (self.dim_z, n), "H")
         self._F_is_I = bool(np.array_equal(self.F, np.eye(n)))
-        #: (H, H^T, [(H kron H)^T | (I kron H)^T]) of the last update's H
-        self._products: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def _propagate(self, dt: Any, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """x = F x, P = F P F^T + Q."""
         if self._F_is_I:
-            return self.x, symmetrise(self.P + Q)
+            return self.x, self._P + Q
         F = self.F
         P = F.dot(self.P).dot(F.T) if self.P.ndim == 2 else F @ self.P @ F.T
         return self.x.dot(F.T), symmetrise(P + Q)
 
-    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """zp = H x, S = H P H^T + R and Pxz = P H^T, the last two in one product with
-        vec(P): [vec(H P H^T), vec(P H^T)] = vec(P) [(H kron H)^T | (I kron H)^T] (made
-        once per H)."""
-        n = self.dim_x
-        m = R.shape[-1]
-        H = self.H if model is None else _as_matrix(model, (m, n), "H")
-        P = self.P
-        plead = P.shape[:-2]
-        c = self._products
-        if c is None or c[0] is not H:
-            M = np.hstack([np.kron(H, H).T, np.kron(np.eye(n), H).T])  # (n n, m m + n m)
-            c = self._products = (H, np.ascontiguousarray(H.T), np.ascontiguousarray(M))
-        mm = m * m
-        if P.ndim == 2:
-            v = P.reshape(n * n).dot(c[2])
-            return v[:mm].reshape(m, m) + R, v[mm:].reshape(n, m), self.x.dot(c[1])
-        v = P.reshape(*plead, n * n).dot(c[2])
-        S = _plus_noise(v[..., :mm].reshape(*plead, m, m), R)
-        return S, v[..., mm:].reshape(*plead, n, m), self.x.dot(c[1])
+    @property
+    def H(self) -> np.ndarray:
+        """Measurement model (m, n) (read-only: assign a new one)."""
+        return self._H
+
+    @H.setter
+    def H(self, value: Any) -> None:
+        self._H = _read_only(_as_matrix(value, (self.dim_z, self.dim_x), "H"))
+        self._H_rows = self._H.tolist()
+
+    def _correction(self, z: np.ndarray, R: np.ndarray, model: Any) -> Correction:
+        """`_linear_update` with H (or this step's ``model``)."""
+        x, P = self.x, self._P
+        if model is None:
+            H, H_rows = self._H, self._H_rows
+        else:
+            H = _as_matrix(model, (R.shape[-1], self.dim_x), "H")
+            H_rows = H.tolist()
+        rows = None
+        if x.ndim == 1:
+            R_rows = self._R_rows if R is self._R else R.tolist()
+            rows = (x.tolist(), P.tolist(), H_rows, R_rows, z.tolist())
+        return _linear_update, (x, P, H, R, z), rows
 
     def update(self, z: Any, R: Any = None, H: Any = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``H``: this step's model); the posterior."""
@@ -793,6 +963,16 @@ def _weighted_sum(W: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
     return sigmas.reshape(*sigmas.shape[:-2], N * k).dot(Wk)
 
 
+def _products_by_entry(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B for stacks (runs, a, k) @ (runs, k, b), written into an entry-major block
+    (a, b, runs) (the layout `_entries` reads without a copy; numpy writes it as fast as
+    the stack's own). Joining A's of two products into one instead costs more than the
+    second product: numpy copies along a last axis of 3-7 entries in pieces that small."""
+    runs, a, b = A.shape[0], A.shape[1], B.shape[2]
+    out = np.empty((a, b, runs)).transpose(2, 0, 1)
+    return np.matmul(A, B, out=out)
+
+
 def unscented_transform(
     sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, noise: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -851,12 +1031,16 @@ class UnscentedKalmanFilter(_Filter):
         self.sigmas_h = np.zeros((self.points.num_sigmas, dim_z))
 
     def _factor(self) -> np.ndarray:
-        """chol(P), computed once per covariance (the guard repairs and counts)."""
-        if self._L is None:
+        """chol(P), computed once per covariance (the guard repairs and counts); the
+        update hands it over as rows of entries."""
+        L = self._L
+        if L is None:
             L, repaired = cholesky(self.P, "UKF state covariance P")
             self.recoveries += repaired
-            self._L = L
-        return self._L
+        elif not isinstance(L, np.ndarray):
+            L = _lower(L, self.P.shape[:-2])
+        self._L = L
+        return L
 
     def _map(
         self, fn: Callable[..., np.ndarray], sigmas: np.ndarray, k: int, *args: Any
@@ -879,12 +1063,11 @@ class UnscentedKalmanFilter(_Filter):
         x, P = unscented_transform(sigmas_f, self.Wm, self.Wc, Q)
         return x, symmetrise(P)
 
-    def _joint(self, R: np.ndarray, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _joint(self, m: int, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sigma points redrawn from the prediction (``sigmas_f``), through hx (``sigmas_h``):
-        zp and S = sum Wc dz dz^T + R by the unscented transform, Pxz = sum Wc dx dz^T
-        (eqs. 25, 27)."""
+        zp and S0 = sum Wc dz dz^T by the unscented transform (S = S0 + R), Pxz =
+        sum Wc dx dz^T (eqs. 25, 27)."""
         hx = self.hx if model is None else model
-        m = R.shape[-1]
         N = self.points.num_sigmas
         dx = self.points.offsets(self._factor())  # sigmas_f - x
         self.sigmas_f = dx + _rows(self.x, N)
@@ -893,9 +1076,29 @@ class UnscentedKalmanFilter(_Filter):
         dz = self.sigmas_h - _rows(zp, N)
         dzW = _times_rows(dz, self.Wc)
         if dz.ndim == 2:
-            return dz.T.dot(dzW) + R, dx.T.dot(dzW), zp
-        S = _plus_noise(dz.swapaxes(-1, -2) @ dzW, R)
-        return S, dx.swapaxes(-1, -2) @ dzW, zp
+            return dz.T.dot(dzW), dx.T.dot(dzW), zp
+        return (
+            _products_by_entry(dz.swapaxes(-1, -2), dzW),
+            _products_by_entry(dx.swapaxes(-1, -2), dzW),
+            zp,
+        )
+
+    def _correction(self, z: np.ndarray, R: np.ndarray, model: Any) -> Correction:
+        """`_measurement_update` with the sigma points' S0, Pxz and y."""
+        x, P = self.x, self._P
+        S0, Pxz, zp = self._joint(R.shape[-1], model)
+        y = z - zp
+        rows = None
+        if x.ndim == 1:
+            rows = (
+                x.tolist(),
+                P.tolist(),
+                S0.tolist(),
+                self._noise_rows(R),
+                Pxz.tolist(),
+                y.tolist(),
+            )
+        return _measurement_update, (x, P, S0, R, Pxz, y), rows
 
     def update(self, z: Any, R: Any = None, hx: Hx | None = None) -> Estimate:
         """Correct with measurement z (m,) (``R``, ``hx``: this step's model); the posterior."""
@@ -955,15 +1158,16 @@ def _run_batch(
     dts, scales = np.ascontiguousarray(dts), np.ascontiguousarray(scales)
     for k in range(steps):
         dt, s = dts[k], scales[k]
-        # Q times each run's scale, on Q flattened (see `_plus_noise`)
+        # Q times each run's scale, on Q flattened (numpy adds an (n, n) to a stack in
+        # n-element pieces, several times slower)
         Qs = (s[:, None] * Q.reshape(-1)).reshape(-1, n, n) if s.shape[0] > 1 else Q * s[0]
-        flt.predict(dt if dt.shape[0] > 1 else dt[0], Qs)
+        flt._predict(dt if dt.shape[0] > 1 else float(dt[0]), Qs)  # Qs: symmetric, as Q is
         post = flt._update(zk[k], None, None)
-        mean[k], cov[k], nis[k], loglik[k] = post[0], post[1], post[6], post[7]
-        if post[8] is not None:
-            gated[k] = post[8]
-        if post[9] is not None:
-            skipped[k] = post[9]
+        mean[k], cov[k], nis[k], loglik[k] = post.x, post.P, post.nis, post.loglik
+        if post.gated is not None:
+            gated[k] = post.gated
+        if post.skipped is not None:
+            skipped[k] = post.skipped
     return BatchEstimates(
         mean.swapaxes(0, 1), cov.swapaxes(0, 1), nis.T, loglik.T, gated.T, skipped.T,
         flt.P.ndim == 2,

@@ -21,8 +21,6 @@ from robotd.filters import (
     KalmanFilter,
     MerweScaledSigmaPoints,
     UnscentedKalmanFilter,
-    _block_factor,
-    _bordered,
     batch_kf,
     batch_ukf,
     cholesky,
@@ -232,7 +230,7 @@ def test_long_run_tiny_r_zero_q_stays_spd(make) -> None:  # type: ignore[no-unty
     """Many steps with R ~ 1e-9 and Q = 0: P stays symmetric positive definite."""
     flt = make()
     flt.R = 1e-9 * np.eye(4)  # reassigned: the KF re-derives its constants
-    Z = np.zeros(3)
+    Z = np.zeros((3, 3))
     z = np.full(4, 6.54)
     for _ in range(20_000):
         flt.predict(0.1, Z)
@@ -522,10 +520,12 @@ def test_one_filter_goes_from_one_run_to_many_and_back() -> None:
     np.testing.assert_allclose(a.mean, b.mean, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("scale", [1e-40, 1e40])
+@pytest.mark.parametrize("scale", [1e-100, 1e-40, 1e40, 1e100])
 def test_extreme_covariance_scales_keep_exact_figures(scale: float) -> None:
-    """P, Q, R of 1e-40 or 1e40 with 8 measurements: the bordered factorisation (corner
-    1e150) still gives the Gaussian log-likelihood and NIS of the direct formulas."""
+    """P, Q, R of 1e-40 to 1e100 with 8 measurements: the update still gives the Gaussian
+    log-likelihood and NIS of the direct formulas (at 1e+-100 the product of chol(S)'s
+    pivots, sqrt det S, leaves the float range and the log-determinant is summed per
+    pivot instead)."""
     rng = np.random.default_rng(8)
     Hm = rng.normal(size=(8, 3))
     kf = KalmanFilter(
@@ -604,40 +604,51 @@ def test_closed_form_cholesky_of_a_stack_equals_lapack_and_keeps_the_guards() ->
         cholesky(S, "S")
 
 
-def test_block_factor_of_a_stack_equals_lapack_on_the_bordered_matrix_and_keeps_the_guards() -> (
-    None
-):
-    """A stack of >= 16 runs factors the joint covariance block by block in closed form:
-    the same pieces as LAPACK's factor of the bordered matrix; a run whose prior cannot be
-    factored makes the stack take the guarded path, where only that run is repaired and
-    counted, and a non-finite prior is refused."""
+def test_the_update_of_a_stack_equals_lapack_factors_and_repairs_only_the_bad_run() -> None:
+    """The measurement update over a stack of runs (array entries): chol(S), Pxz chol(S)^-T,
+    the Schur complement and its factor equal LAPACK's; a run whose prior cannot be
+    factored is repaired alone and counted, and a non-finite prior is refused."""
     rng = np.random.default_rng(41)
     runs = 20
     A = rng.normal(size=(runs, 3, 3))
     P = A @ A.swapaxes(-1, -2) + 0.1 * np.eye(3)
     Pxz = P @ HT
-    S = H @ P @ HT + R
+    S0 = H @ P @ HT
     y = rng.normal(size=(runs, 4))
-    Ls, X, Lp, C = _block_factor(S, Pxz, P, y)
-    L = np.linalg.cholesky(_bordered(S, Pxz, P, y, False))
-    np.testing.assert_allclose(Ls, L[:, :4, :4], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(X, L[:, 4:, :4], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(Lp, L[:, 4:7, 4:7], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(C, Lp @ Lp.swapaxes(-1, -2), rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(C, C.swapaxes(-1, -2))
-    bad = P.copy()
-    bad[5] = np.diag([1.0, -1e-3, 1.0])  # indefinite by a hair
-    assert _block_factor(H @ bad @ HT + R, bad @ HT, bad, y) is None
+    x = rng.normal(size=(runs, 3))
+    entries = [
+        filters._entries(a, c)
+        for a, c in zip((x, P, S0, R, Pxz, y), (1, 2, 2, 2, 2, 1), strict=True)
+    ]
+    update = filters._routine(filters._measurement_update, 3, 4)
+    flat, Lp, Arows, Ls, nis, det_Ls, det_Lp = update(*entries, np.sqrt)
+    S = S0 + R
+    L = np.linalg.cholesky(S)
+    C = P - Pxz @ np.linalg.solve(S, Pxz.swapaxes(-1, -2))
+    got_Ls = filters._lower(Ls, (runs,))
+    np.testing.assert_allclose(got_Ls, L, rtol=1e-12, atol=1e-12)
+    got_A = filters._array([v for row in Arows for v in row], (3, 4), (runs,))
+    np.testing.assert_allclose(got_A, np.linalg.solve(L, Pxz.swapaxes(-1, -2)).swapaxes(-1, -2),
+                               rtol=1e-11, atol=1e-12)  # fmt: skip
+    got_P = filters._array(flat[3:], (3, 3), (runs,))
+    np.testing.assert_allclose(got_P, C, rtol=1e-11, atol=1e-12)
+    np.testing.assert_array_equal(got_P, got_P.swapaxes(-1, -2))
+    np.testing.assert_allclose(filters._lower(Lp, (runs,)), np.linalg.cholesky(C), rtol=1e-10,
+                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(nis, np.einsum("ri,rij,rj->r", y, np.linalg.inv(S), y), rtol=1e-11)
+    np.testing.assert_allclose(det_Ls**2, np.linalg.det(S), rtol=1e-11)
+    np.testing.assert_allclose(det_Lp**2, np.linalg.det(C), rtol=1e-9)
     z = np.array([6.0, 7.0, 6.5, 6.2])
     kf = paper_kf()
     kf.x = np.zeros((runs, 3))
     kf.P = np.stack([P0] * runs)
-    kf.P[5] = np.diag([1.0, -1e-3, 1.0])
+    kf.P[5] = np.diag([1.0, -1e-3, 1.0])  # indefinite by a hair
     got = kf.update_runs(np.stack([z] * runs))
     assert kf.recoveries == 1
     one, alone = paper_kf(), paper_kf()
     one.P = np.diag([1.0, -1e-3, 1.0])
     e_bad, e_good = one.update(z), alone.update(z)
+    assert one.recoveries == 1
     np.testing.assert_allclose(got.mean[5], e_bad.mean, rtol=0, atol=1e-12)
     np.testing.assert_allclose(got.cov[0], e_good.cov, rtol=0, atol=1e-12)
     np.testing.assert_allclose(got.mean[19], e_good.mean, rtol=0, atol=1e-12)
@@ -648,21 +659,10 @@ def test_block_factor_of_a_stack_equals_lapack_on_the_bordered_matrix_and_keeps_
 
 
 @pytest.mark.parametrize("kind", ["kf", "ukf"])
-def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(
-    kind: str, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """20 runs sharing P but each with its own R: S per run, P and (KF) Pxz broadcast into
-    the block factorisation (it runs and factors every stack); each run equals an online
-    filter with its R."""
-    calls: list[bool] = []
-    block = filters._block_factor
-
-    def counted(*args: Any) -> Any:
-        got = block(*args)
-        calls.append(got is not None)
-        return got
-
-    monkeypatch.setattr(filters, "_block_factor", counted)
+def test_many_runs_with_one_covariance_and_a_noise_each_equal_online_filters(kind: str) -> None:
+    """20 runs sharing P but each with its own R: S per run, P and (KF) Pxz shared entries
+    (floats) beside per-run ones (arrays) in one update; each run equals an online filter
+    with its R, and nothing needs repair."""
     rng = np.random.default_rng(13)
     runs = 20
     Rs = np.stack([np.diag(rng.uniform(0.1, 2.0, 4)) for _ in range(runs)])
@@ -670,4 +670,22 @@ def test_many_runs_with_one_covariance_and_a_noise_each_take_the_block_factor(
     # P stays one (3, 3) until the first update
     flt = _runs_equal_online_filters(kind, zs, Rs, np.zeros((runs, 3)))
     assert flt.recoveries == 0
-    assert len(calls) == len(zs) and all(calls)  # one block factorisation per batch update
+    assert flt.P.shape == (runs, 3, 3)
+
+
+def test_the_filters_own_noise_and_model_are_read_only_and_a_bad_q_is_refused() -> None:
+    """R and H are read-only (the update keeps them as rows of floats): changing one in
+    place raises instead of going unseen, assigning a new one takes effect; a per-step Q
+    of the wrong shape is a clear ValueError, not a silent broadcast."""
+    kf = paper_kf()
+    with pytest.raises(ValueError, match="read-only"):
+        kf.R[0, 0] = 1.0
+    with pytest.raises(ValueError, match="read-only"):
+        kf.H[0, 0] = 1.0
+    z = np.full(4, 6.54)
+    before = paper_kf().update(z)
+    kf.R = 4.0 * R
+    after = kf.update(z)
+    assert not np.allclose(after.mean, before.mean)
+    with pytest.raises(ValueError, match=r"Q must have shape \(\.\.\., 3, 3\)"):
+        kf.predict(0.1, np.zeros(3))
