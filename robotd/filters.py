@@ -319,16 +319,17 @@ def _factor(a: np.ndarray) -> np.ndarray | None:
     return L if np.count_nonzero(np.isfinite(d)) == d.size else None
 
 
-def _repaired(A: np.ndarray, name: str) -> tuple[np.ndarray, int]:
-    """A (k, k) or a stack, with each matrix that cannot be factored repaired
-    (symmetrised from its lower triangle, eigenvalues clipped to 1e-12 of the largest),
-    and how many were; `FilterError` naming ``name`` when one is not finite or stays
-    unfactorable."""
+def _repaired(A: np.ndarray, name: str, bad: Any = None) -> tuple[np.ndarray, int]:
+    """A (k, k) or a stack, with each matrix that cannot be factored (or each one ``bad``
+    marks, (...) bool) repaired (symmetrised from its lower triangle, eigenvalues clipped
+    to 1e-12 of the largest), and how many were; `FilterError` naming ``name`` when one is
+    not finite or stays unfactorable."""
     k = A.shape[-1]
     flat = np.array(A, dtype=float).reshape(-1, k, k)
+    marked = None if bad is None else np.broadcast_to(bad, A.shape[:-2]).reshape(-1)
     repaired = 0
     for i, a in enumerate(flat):
-        if _factor(a) is None:
+        if marked[i] if marked is not None else _factor(a) is None:
             lower = np.tril(a)
             if not np.isfinite(lower).all():
                 raise FilterError(f"{name} is not finite: {lower.tolist()}")
@@ -411,10 +412,12 @@ def _T(A: np.ndarray) -> np.ndarray:
 
 
 def _joint_repaired(
-    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, name: str
+    S: np.ndarray, Pxz: np.ndarray, P: np.ndarray, name: str, bad: Any
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """S, Pxz and P with every run's joint covariance [[S, Pxz^T], [Pxz, P]] that is not
-    positive definite repaired (`_repaired`), and how many were."""
+    """S, Pxz and P with the joint covariance [[S, Pxz^T], [Pxz, P]] of each run that
+    ``bad`` marks (True: all) repaired (`_repaired`), and how many were. The runs are
+    those whose update met a bad pivot: another factorisation of J, in another order,
+    may pass a nearly singular J that the update's does not."""
     m, n = S.shape[-1], P.shape[-1]
     lead = max(S.shape[:-2], Pxz.shape[:-2], P.shape[:-2], key=len)
     J = np.empty((*lead, m + n, m + n))
@@ -422,7 +425,7 @@ def _joint_repaired(
     J[..., m:, :m] = Pxz
     J[..., :m, m:] = _T(np.broadcast_to(Pxz, (*lead, n, m)))
     J[..., m:, m:] = P
-    J, repaired = _repaired(J, name)
+    J, repaired = _repaired(J, name, bad)
     return J[..., :m, :m], J[..., m:, :m], J[..., m:, m:], repaired
 
 
@@ -557,7 +560,7 @@ def _correct(
     shared = all(a.ndim == c for a, c in zip(args[1:-1], cores[1:-1], strict=True))
     repaired = 0
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        got = None
+        got: Any = None
         if shared:
             with contextlib.suppress(ValueError, ZeroDivisionError):  # sqrt(< 0), a zero pivot
                 got = update(*entries, math.sqrt)
@@ -566,9 +569,13 @@ def _correct(
         if got is not None and _positive(got[5]) and _positive(got[6]):
             half_logdet = np.log(got[5])  # every pivot positive and finite
         else:
-            if got is None or not np.all(_pivots_ok(got[3], got[1])):
+            ok = False if got is None else _pivots_ok(got[3], got[1])
+            if not np.all(ok):
                 S0, Pxz, y = _JOINTS[routine](args)
-                S, Pxz, P_fixed, repaired = _joint_repaired(S0 + R, Pxz, P, name)
+                bad = np.logical_not(ok)
+                if not shared:
+                    bad = bad.reshape(lead)
+                S, Pxz, P_fixed, repaired = _joint_repaired(S0 + R, Pxz, P, name, bad)
                 fixed = (_entries(P_fixed, 2), _entries(S, 2), [[0.0] * m] * m, _entries(Pxz, 2))
                 got = _routine(_measurement_update, n, m)(
                     entries[0], *fixed, _entries(y, 1), np.sqrt
@@ -577,13 +584,16 @@ def _correct(
                     raise FilterError(f"{name} is not positive definite and could not be repaired")
             half_logdet = np.log(_array([row[-1] for row in got[3]], (m,), lead)).sum(axis=-1)
         flat, Lp, A, Ls, nis, _, _ = got
-    nis = np.broadcast_to(nis, lead)
+    size = math.prod(lead)
+    nis = np.array(np.broadcast_to(nis, (size,))).reshape(lead)  # flat over the runs
+    half_logdet = np.broadcast_to(half_logdet, (size,)).reshape(lead)
     loglik = -0.5 * (nis + m * LOG_2PI) - half_logdet
     x_post = _array(flat[:n], (n,), lead)
     P_post = _array(flat[n:], (n, n), lead)
     finite = None
     if not np.isfinite(nis).all():
-        finite = np.isfinite(data).all(axis=-1)  # a run with a non-finite z is skipped
+        # a run with a non-finite z (or state) is skipped
+        finite = np.isfinite(data).all(axis=-1) & np.isfinite(x).all(axis=-1)
         if finite.all():
             finite = None
     if finite is None and (nis_gate is None or np.all(nis <= nis_gate)):
@@ -721,6 +731,8 @@ class _Filter:
             Qk = self._Q
         else:
             Qk = np.asarray(Q, dtype=float)
+            if Qk.ndim == 0:
+                Qk = Qk * np.eye(self.dim_x)
             if Qk.shape[-2:] != (self.dim_x, self.dim_x):
                 raise ValueError(
                     f"Q must have shape (..., {self.dim_x}, {self.dim_x}), got {Qk.shape}"
@@ -784,7 +796,9 @@ class _Filter:
     def _estimate(self, post: _Posterior) -> Estimate:
         x, P, _, _, _, nis, loglik, gated, skipped, _ = post
         if gated is None:
-            return Estimate(x, P, nis, loglik)
+            if nis.__class__ is float:  # the float path (else a 0-d array)
+                return Estimate(x, P, nis, loglik)
+            return Estimate(x, P, float(nis), float(loglik))
         return Estimate(x, P, float(nis), float(loglik), bool(gated), bool(skipped))
 
     def update(self, z: Any, R: Any = None) -> Estimate:

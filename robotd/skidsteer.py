@@ -75,8 +75,7 @@ class SkidSteerModel:
         self.H_wheels = self.kin.skid_H(self.chi)
         #: measurement matrix: the n wheels, then the pseudo-measurement vy = 0
         self.H = np.vstack([self.H_wheels, [0.0, 1.0, 0.0]])
-        #: with a gyro reading: H and the row [0, 0, 1] (built once, so the filters'
-        #: product caches, keyed by the matrix, hold)
+        #: with a gyro reading: H and the row [0, 0, 1] (built once)
         self.H_gyro = np.vstack([self.H, [0.0, 0.0, 1.0]])
         self.Q = matrix(ss.process_noise, 3)
         self.counts_per_rev = cfg.encoders.counts_per_rev

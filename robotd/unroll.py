@@ -12,12 +12,13 @@ inline into the expression that uses it. The generated source is kept as the fun
 ``__source__``. The traced function does the same operations on the same operands, so it
 returns the same floats bit for bit, on floats (one run) and on arrays (many runs) alike.
 
-The routine must not branch on values (a truth test of a symbolic entry raises
-TypeError); only ``+ - * /``, unary ``-`` and ``sqrt`` are recorded.
+The routine must not branch on values (a truth test or comparison of a symbolic entry
+raises TypeError); only ``+ - * /``, unary ``-`` and ``sqrt`` are recorded.
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -44,7 +45,7 @@ class _Tape:
             if isinstance(o, _Term):
                 key.append(o.name)
             elif isinstance(o, (int, float)):
-                key.append(("constant", float(o)))
+                key.append(("constant", repr(float(o))))  # repr: -0.0 is not 0.0
             else:
                 raise TypeError(f"cannot trace an operation on {type(o).__name__}")
         term = self._seen.get(tuple(key))
@@ -93,6 +94,12 @@ class _Term:
     def __bool__(self) -> bool:
         raise TypeError("a traced routine must not branch on values")
 
+    def _compare(self, other: object) -> bool:
+        raise TypeError("a traced routine must not compare values")
+
+    __eq__ = __ne__ = __lt__ = __le__ = __gt__ = __ge__ = _compare
+    __hash__ = None  # type: ignore[assignment]
+
 
 def _symbols(tape: _Tape, prefix: str, shape: Shape) -> Any:
     """Nested lists of input terms of this shape, named after their indices."""
@@ -136,7 +143,8 @@ def _trace(fn: Routine, shapes: tuple[Shape, ...]) -> str:
     def code(o: Operand) -> str:
         if isinstance(o, _Term):
             return inline.pop(o.name, o.name)
-        return repr(float(o))
+        v = float(o)
+        return repr(v) if math.isfinite(v) else f"float('{v!r}')"
 
     body = []
     for name, op, operands in kept:

@@ -689,3 +689,46 @@ def test_the_filters_own_noise_and_model_are_read_only_and_a_bad_q_is_refused() 
     assert not np.allclose(after.mean, before.mean)
     with pytest.raises(ValueError, match=r"Q must have shape \(\.\.\., 3, 3\)"):
         kf.predict(0.1, np.zeros(3))
+
+
+def test_a_nearly_singular_posterior_is_repaired_not_refused() -> None:
+    """R of 1e-20 to 1e-14 against P of about 1: the block update's last pivot can be NaN
+    where another factorisation of J (in another order) passes; the runs the update
+    itself flagged are repaired, so no FilterError and a finite, symmetric posterior."""
+    rng = np.random.default_rng(0)
+    repaired = 0
+    for t in range(300):
+        A = rng.normal(size=(3, 3))
+        Hm = rng.normal(size=(3, 3)) if t % 2 else np.eye(3)
+        kf = KalmanFilter(np.zeros(3), np.eye(3), np.eye(3), Hm, 0.01 * np.eye(3), np.eye(3))
+        kf.P = A @ A.T + 0.1 * np.eye(3)
+        e = kf.update(rng.normal(size=3), 10.0 ** rng.uniform(-20, -14) * np.eye(3))
+        assert np.isfinite(e.mean).all() and np.isfinite(e.cov).all()
+        np.testing.assert_array_equal(e.cov, e.cov.T)
+        assert isinstance(e.nis, float) and isinstance(e.loglik, float)
+        repaired += kf.recoveries
+    assert repaired > 0  # the case does occur: the repair path ran
+
+
+def test_runs_on_two_leading_axes_equal_the_same_runs_flattened() -> None:
+    """x (2, 3, n): a (2, 3) grid of runs equals the six runs in one row."""
+    rng = np.random.default_rng(5)
+    zs = 6.54 + rng.normal(scale=0.5, size=(4, 2, 3, 4))
+    grid, row = paper_kf(), paper_kf()
+    grid.x, row.x = np.zeros((2, 3, 3)), np.zeros((6, 3))
+    for z in zs:
+        grid.predict(0.1)
+        row.predict(0.1)
+        a, b = grid.update_runs(z), row.update_runs(z.reshape(6, 4))
+        assert a.nis.shape == (2, 3) and a.mean.shape == (2, 3, 3)
+        np.testing.assert_array_equal(a.mean.reshape(6, 3), b.mean)
+        np.testing.assert_array_equal(a.nis.reshape(6), b.nis)
+
+
+def test_a_state_that_is_not_finite_is_skipped() -> None:
+    """The KF's update reads z and x; a non-finite x (set by hand, or overflowed) with a
+    finite z is skipped and flagged, as a non-finite z is."""
+    kf = paper_kf()
+    kf.x = np.array([np.nan, 0.0, 0.0])
+    e = kf.update(np.full(4, 6.54))
+    assert e.skipped and not e.gated and math.isnan(e.nis)

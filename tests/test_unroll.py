@@ -108,3 +108,20 @@ def test_a_matrix_that_is_not_positive_definite_is_caught_on_floats_and_arrays()
     with np.errstate(invalid="ignore"):
         rows = chol(filters._entries(stack, 2), np.sqrt)
     np.testing.assert_array_equal(filters._pivots_ok(rows), [True, False])
+
+
+def test_signed_zero_and_infinite_constants_and_comparisons() -> None:
+    """-0.0 is not merged with 0.0, an infinite constant compiles, and comparing a
+    symbolic entry (as in ``if d == 0``) is refused like a truth test."""
+
+    def signed(a: list[Any], sqrt: Any) -> Any:
+        return [a[0] * 0.0, a[0] * -0.0, a[0] + math.inf]
+
+    got = unrolled(signed, ((1,),))([1.0], math.sqrt)
+    assert got[0] == 0.0 and math.copysign(1.0, got[1]) == -1.0 and got[2] == math.inf
+
+    def comparing(a: list[Any], sqrt: Any) -> Any:
+        return [a[0] * 2.0 if a[0] == 0 else a[0]]
+
+    with pytest.raises(TypeError, match="must not compare values"):
+        unrolled(comparing, ((1,),))
