@@ -390,6 +390,9 @@ def _as_noise(R: Any, lead: tuple[int, ...], m: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+_NEW = tuple.__new__  # builds a named tuple from a full tuple of its fields
+
+
 class _Posterior(NamedTuple):
     """What `_correct` hands back (entries as `_entries` gives them)."""
 
@@ -552,7 +555,8 @@ def _correct(
         ):  # fmt: skip
             post = np.array(flat)
             loglik = -0.5 * (nis + m * LOG_2PI) - math.log(det_Ls)
-            return _Posterior(post[:n], post[n:].reshape(n, n), Lp, A, Ls, nis, loglik)
+            fields = (post[:n], post[n:].reshape(n, n), Lp, A, Ls, nis, loglik, None, None, 0)
+            return _NEW(_Posterior, fields)  # tuple.__new__: a third of the named tuple's
     lead = x.shape[:-1]
     cores = _CORES[routine]
     entries = [_entries(a, core) for a, core in zip(args, cores, strict=True)]
@@ -769,11 +773,10 @@ class _Filter:
         routine, args, rows = self._correction(zz, Rm, model)
         self._last = (routine, args)
         post = _correct(routine, args, rows, self.nis_gate, self._what, self._L)
-        self.x = post.x
-        self._P = post.P
-        self._L = post.L
-        self._gain = (post.A, post.Ls, lead)
-        self.recoveries += post.repaired
+        self.x, self._P, self._L, A, Ls, _, _, _, _, repaired = post
+        self._gain = (A, Ls, lead)
+        if repaired:
+            self.recoveries += repaired
         return post
 
     def update_runs(self, z: Any, R: Any = None, model: Any = None) -> Estimates:
@@ -797,7 +800,7 @@ class _Filter:
         x, P, _, _, _, nis, loglik, gated, skipped, _ = post
         if gated is None:
             if nis.__class__ is float:  # the float path (else a 0-d array)
-                return Estimate(x, P, nis, loglik)
+                return _NEW(Estimate, (x, P, nis, loglik, False, False))
             return Estimate(x, P, float(nis), float(loglik))
         return Estimate(x, P, float(nis), float(loglik), bool(gated), bool(skipped))
 
