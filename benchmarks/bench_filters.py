@@ -38,8 +38,8 @@ REPEATS = 7
 NOTES = """
 The measurement update of both filters is one routine written with loops over lists of
 entries and traced once per shape into straight-line Python (robotd/unroll.py). Online
-its entries are floats: the KF's update is about 330 arithmetic operations, about 5 us
-traced (14 us in the loops), plus a handful of numpy calls (P + Q, the inputs as rows,
+its entries are floats: the KF's update is about 330 arithmetic operations, about 3.6 us
+traced (61 us running the same loops), plus a handful of numpy calls (P + Q, the inputs as rows,
 the posterior back as one array) and building the Estimate (a named tuple); no
 numpy.linalg call is left on the way (one costs 3.5-8 us of Python wrapper and errstate,
 which kept the previous one-implementation KF step at 1.2-1.3x filterpy's). filterpy's KF
