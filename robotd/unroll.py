@@ -138,24 +138,29 @@ def _trace(fn: Routine, shapes: tuple[Shape, ...]) -> str:
     uses = Counter(outputs)
     for _, _, operands in kept:
         uses.update(o.name for o in operands if isinstance(o, _Term))
-    inline: dict[str, str] = {}  # values used once: their expression, parenthesised
+    returned = set(outputs)
+    # values used once: their expression, parenthesised, and its nesting depth (Python's
+    # parser refuses about 200 nested parentheses: deeper ones are assigned instead)
+    inline: dict[str, tuple[str, int]] = {}
 
-    def code(o: Operand) -> str:
+    def code(o: Operand) -> tuple[str, int]:
         if isinstance(o, _Term):
-            return inline.pop(o.name, o.name)
+            return inline.pop(o.name, (o.name, 0))
         v = float(o)
-        return repr(v) if math.isfinite(v) else f"float('{v!r}')"
+        return (repr(v) if math.isfinite(v) else f"float('{v!r}')"), 0
 
     body = []
     for name, op, operands in kept:
+        parts = [code(o) for o in operands]
+        depth = 1 + max(d for _, d in parts)
         if op == "sqrt":
-            expr = f"sqrt({code(operands[0])})"
+            expr = f"sqrt({parts[0][0]})"
         elif op == "neg":
-            expr = f"(-{code(operands[0])})"
+            expr = f"(-{parts[0][0]})"
         else:
-            expr = f"({code(operands[0])} {op} {code(operands[1])})"
-        if uses[name] == 1 and name not in outputs:
-            inline[name] = expr
+            expr = f"({parts[0][0]} {op} {parts[1][0]})"
+        if uses[name] == 1 and name not in returned and depth < _MAX_DEPTH:
+            inline[name] = (expr, depth)
         else:
             body.append(f"    {name} = {expr}")
 
@@ -164,7 +169,7 @@ def _trace(fn: Routine, shapes: tuple[Shape, ...]) -> str:
             return "[" + ", ".join(structure(e) for e in v) + "]"
         if isinstance(v, tuple):
             return "(" + "".join(structure(e) + ", " for e in v) + ")"
-        return code(v)
+        return code(v)[0]
 
     args = [f"a{q}" for q in range(len(shapes))]
     lines = [f"def {fn.__name__}_unrolled({', '.join(args)}, sqrt):"]
@@ -174,6 +179,9 @@ def _trace(fn: Routine, shapes: tuple[Shape, ...]) -> str:
     lines.append(f"    return {structure(out)}")
     return "\n".join(lines) + "\n"
 
+
+#: Deepest expression written inline (Python's parser stops at about 200 parentheses).
+_MAX_DEPTH = 50
 
 _CACHE: dict[tuple[Routine, tuple[Shape, ...]], Routine] = {}
 

@@ -125,3 +125,17 @@ def test_signed_zero_and_infinite_constants_and_comparisons() -> None:
 
     with pytest.raises(TypeError, match="must not compare values"):
         unrolled(comparing, ((1,),))
+
+
+def test_a_long_chain_of_single_use_values_still_compiles() -> None:
+    """300 chained operations, each value used once: written inline they would nest past
+    the parser's limit of about 200 parentheses, so deep ones are assigned instead."""
+
+    def chain(a: list[Any], sqrt: Any) -> Any:
+        s = a[0]
+        for _ in range(300):
+            s = s * 1.5 - a[1]
+        return [s]
+
+    f = unrolled(chain, ((2,),))
+    assert f([1.0, 0.25], math.sqrt) == chain([1.0, 0.25], math.sqrt)
