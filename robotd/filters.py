@@ -473,7 +473,7 @@ def _linear_joint_arrays(args: tuple[np.ndarray, ...]) -> Arrays:
     x, P, H, _, z = args
     n, m = x.shape[-1], z.shape[-1]
     lead = x.shape[:-1]
-    ents = (_entries(x, 1), _entries(P, 2), _entries(H, 2), _entries(z, 1))
+    ents = [_entries(a, c) for a, c in zip((x, P, H, z), _cores(_linear_joint_sqrt), strict=True)]
     with np.errstate(invalid="ignore", over="ignore"):
         S0, Pxz, y = _routine(_linear_joint_sqrt, n, m)(*ents, np.sqrt)
     return (
@@ -488,7 +488,32 @@ def _given_joint(args: tuple[np.ndarray, ...]) -> Arrays:
     return args[2], args[4], args[5]
 
 
+class _Spec(NamedTuple):
+    """An update routine's inputs, each as its shape in n (states) and m (measurements)
+    ("nm": n x m), and the joint (S0, Pxz, y) of its inputs as arrays (for the repair,
+    and the `y` and `S` read after an update)."""
+
+    inputs: tuple[str, ...]
+    joint: Callable[[tuple[np.ndarray, ...]], Arrays] | None
+
+
+_SPECS = {
+    _measurement_update: _Spec(("n", "nn", "mm", "mm", "nm", "m"), _given_joint),
+    _linear_update: _Spec(("n", "nn", "mn", "mm", "m"), _linear_joint_arrays),
+    _linear_joint_sqrt: _Spec(("n", "nn", "mn", "m"), None),
+}
 _ROUTINES: dict[tuple[Any, ...], Callable[..., Any]] = {}
+
+
+def _cores(fn: Callable[..., Any]) -> list[int]:
+    """How many trailing axes an entry of each input of routine ``fn`` has (x: 1, P: 2)."""
+    return [len(shape) for shape in _SPECS[fn].inputs]
+
+
+def _joint_of(fn: Callable[..., Any], args: tuple[np.ndarray, ...]) -> Arrays:
+    joint = _SPECS[fn].joint
+    assert joint is not None
+    return joint(args)
 
 
 def _routine(fn: Callable[..., Any], n: int, m: int) -> Callable[..., Any]:
@@ -496,25 +521,10 @@ def _routine(fn: Callable[..., Any], n: int, m: int) -> Callable[..., Any]:
     key = (fn, n, m)
     f = _ROUTINES.get(key)
     if f is None:
-        shapes = {
-            _measurement_update: ((n,), (n, n), (m, m), (m, m), (n, m), (m,)),
-            _linear_update: ((n,), (n, n), (m, n), (m, m), (m,)),
-            _linear_joint_sqrt: ((n,), (n, n), (m, n), (m,)),
-        }[fn]
+        size = {"n": n, "m": m}
+        shapes = tuple(tuple(size[c] for c in shape) for shape in _SPECS[fn].inputs)
         f = _ROUTINES[key] = unrolled(fn, shapes)
     return f
-
-
-#: How many trailing axes an entry of each routine input has (x: 1, P: 2, ...).
-_CORES = {
-    _measurement_update: (1, 2, 2, 2, 2, 1),
-    _linear_update: (1, 2, 2, 2, 1),
-}
-#: The joint (S0, Pxz, y) of each routine's inputs, as arrays.
-_JOINTS: dict[Any, Callable[[tuple[np.ndarray, ...]], Arrays]] = {
-    _measurement_update: _given_joint,
-    _linear_update: _linear_joint_arrays,
-}
 
 
 def _correct(
@@ -537,7 +547,7 @@ def _correct(
     once for all runs. One run (x (n,)) is done on floats throughout.
 
     A joint covariance that is not positive definite is repaired (counted) and the
-    update done again (`_JOINTS` gives its S0, Pxz and y), or `FilterError` says which
+    update done again (`_SPECS` gives its S0, Pxz and y), or `FilterError` says which
     covariance is not finite. A run whose data is not finite is skipped (nis, loglik
     nan); a run over the NIS gate is gated. Both keep the prediction.
     """
@@ -558,7 +568,7 @@ def _correct(
             fields = (post[:n], post[n:].reshape(n, n), Lp, A, Ls, nis, loglik, None, None, 0)
             return _NEW(_Posterior, fields)  # tuple.__new__: a third of the named tuple's
     lead = x.shape[:-1]
-    cores = _CORES[routine]
+    cores = _cores(routine)
     entries = [_entries(a, core) for a, core in zip(args, cores, strict=True)]
     # one covariance for every run: its entries are floats, and stay floats under math.sqrt
     shared = all(a.ndim == c for a, c in zip(args[1:-1], cores[1:-1], strict=True))
@@ -575,7 +585,7 @@ def _correct(
         else:
             ok = False if got is None else _pivots_ok(got[3], got[1])
             if not np.all(ok):
-                S0, Pxz, y = _JOINTS[routine](args)
+                S0, Pxz, y = _joint_of(routine, args)
                 bad = np.logical_not(ok)
                 if not shared:
                     bad = bad.reshape(lead)
@@ -662,7 +672,7 @@ class _Filter:
         if self._last is None:
             return np.zeros(self.dim_z)
         routine, args = self._last
-        return _JOINTS[routine](args)[2]
+        return _joint_of(routine, args)[2]
 
     @property
     def S(self) -> np.ndarray:
@@ -670,7 +680,7 @@ class _Filter:
         if self._last is None:
             return np.eye(self.dim_z)
         routine, args = self._last
-        return _JOINTS[routine](args)[0] + args[3]
+        return _joint_of(routine, args)[0] + args[3]
 
     @property
     def K(self) -> np.ndarray:
