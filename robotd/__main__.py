@@ -1,3 +1,3 @@
-from robotd.cli import main
+from robotd.cli import run
 
-raise SystemExit(main())
+run()

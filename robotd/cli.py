@@ -8,16 +8,23 @@ no heavy imports) and ``main(args) -> int``. Errors reach the user as one line e
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import logging
+import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from robotd import __version__
 from robotd.commands.args import add_config_args
 from robotd.errors import ConfigError, RobotdError
 from robotd.text import clean, clean_lines
 
-__all__ = ["COMMANDS", "add_config_args", "build_parser", "main"]
+__all__ = ["COMMANDS", "add_config_args", "build_parser", "main", "run"]
+
+#: Longest wait on the way out for threads still running (Zenoh's callback threads), s.
+SETTLE_BUDGET_S = 1.0
 
 #: (name, module, one-line help), in the order ``robotd --help`` lists them.
 COMMANDS: tuple[tuple[str, str, str], ...] = (
@@ -106,3 +113,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+def run() -> NoReturn:
+    """The process's entry point (``robotd``, ``python -m robotd``): `main`, then exit.
+
+    The threads Zenoh leaves behind get up to `SETTLE_BUDGET_S` to end (see
+    `robotd.transport.settle_threads`). If one is still running (a session the daemon left
+    open for a peer that stopped reading), the process exits without finalizing the
+    interpreter, after flushing its output, with the same exit code.
+    """
+    from robotd.transport import settle_threads
+
+    code = main()
+    if settle_threads(SETTLE_BUDGET_S):
+        raise SystemExit(code)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing reaches it
+            stream.flush()
+    os._exit(code)

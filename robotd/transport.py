@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import threading
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -211,10 +212,9 @@ def close_within(session: Any, budget_s: float) -> bool:
     to drain, 10 s and then an error. A caller on its way out (motors zeroed, last status
     out) then exits with the session open and the OS closes its sockets.
     """
-    import threading
-
     from robotd.logs import logger
 
+    global _left_open
     log = logger("transport")
     done = threading.Event()
 
@@ -229,8 +229,34 @@ def close_within(session: Any, budget_s: float) -> bool:
     threading.Thread(target=close, name="robotd-zenoh-close", daemon=True).start()
     if done.wait(budget_s):
         return True
+    _left_open = True
     log.warning(
         f"zenoh session not closed within {budget_s:g} s (a peer is not reading); "
         "exiting with it open"
     )
     return False
+
+
+#: True once `close_within` gave up on a session: its threads may stay inside Zenoh.
+_left_open = False
+
+
+def settle_threads(budget_s: float) -> bool:
+    """Wait up to `budget_s` for the threads still running; True when none is left.
+
+    Call it on the way out, after every session is closed. zenoh-python runs each Python
+    callback (subscriber, queryable, liveliness) on a thread of its own, which ends a few
+    milliseconds after its session closes; a callback declared from a daemon thread gets a
+    daemon thread. A daemon thread that wakes while Python 3.11 finalizes is ended with
+    ``pthread_exit``, and unwinding that through zenoh's Rust frames kills the process
+    (``FATAL: exception not rethrown`` and SIGABRT, or SIGSEGV) after a clean run. False at
+    once when `close_within` left a session open: its threads never end on their own.
+    """
+    if _left_open:
+        return False
+    deadline = time.monotonic() + budget_s
+    here = threading.current_thread()
+    for t in threading.enumerate():
+        if t is not here and t is not threading.main_thread():
+            t.join(max(0.0, deadline - time.monotonic()))
+    return all(t is here or t is threading.main_thread() for t in threading.enumerate())

@@ -22,3 +22,11 @@ def mock_factory() -> Iterator[Any]:
     finally:
         factory.reset()
         Device.pin_factory = saved
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Zenoh's callback threads of in-process sessions end before the interpreter
+    finalizes (a daemon one that wakes then kills the process: tests/test_exit.py)."""
+    from robotd.transport import settle_threads
+
+    settle_threads(5.0)

@@ -342,7 +342,7 @@ def test_a_wheel_whose_device_goes_away_faults_the_core_and_zeroes_the_motors(
 
 
 _HIDE_EVDEV = (
-    "import sys; sys.modules['evdev'] = None; from robotd.cli import main; sys.exit(main())"
+    "import sys; sys.modules['evdev'] = None; from robotd.cli import run; run()"
 )
 
 

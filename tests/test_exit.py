@@ -1,0 +1,122 @@
+"""The way out of a ``robotd`` process: threads Zenoh leaves behind end before Python finalizes.
+
+zenoh-python runs each callback on a thread of its own; declared from a daemon thread (the
+``sim --watch`` view), that thread is a daemon thread, and one that wakes while the
+interpreter finalizes kills the process (SIGABRT, "FATAL: exception not rethrown") after a
+clean run. `robotd.cli.run` waits for such threads (`transport.settle_threads`).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from robotd import transport
+from robotd.cli import SETTLE_BUDGET_S
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: A Zenoh subscriber declared from a daemon thread, whose handler's drop (run on Zenoh's
+#: callback thread when the session closes) takes 0.3 s and then prints; then `robotd
+#: check-config` through the process's entry point.
+_LATE_CALLBACK = r"""
+import json, sys, threading, time, zenoh
+from robotd.cli import run
+conf = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+def drop():
+    time.sleep(0.3)
+    print("drop ran to its end", flush=True)
+def declare():
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as s:
+        s.declare_subscriber("a/**", zenoh.handlers.Callback(lambda sample: None, drop))
+t = threading.Thread(target=declare, daemon=True)
+t.start()
+t.join()
+sys.argv = ["robotd", "check-config", "config/robotd.yaml"]
+run()
+"""
+
+#: A daemon thread that never ends, then `robotd check-config` through the entry point.
+_STUCK_THREAD = r"""
+import sys, threading
+from robotd.cli import run
+threading.Thread(target=threading.Event().wait, daemon=True).start()
+sys.argv = ["robotd", "check-config", sys.argv[1]]
+run()
+"""
+
+
+def _python(code: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
+
+
+def test_entry_point_waits_for_zenoh_callback_threads_to_end() -> None:
+    res = _python(_LATE_CALLBACK)
+    assert res.returncode == 0, res.stderr
+    assert "config/robotd.yaml: ok" in res.stdout
+    # without the wait the interpreter finalizes under the sleeping thread: no line, and
+    # at times SIGABRT or SIGSEGV
+    assert "drop ran to its end" in res.stdout, res.stdout
+
+
+@pytest.mark.parametrize(("path", "code"), [("config/robotd.yaml", 0), ("missing.yaml", 2)])
+def test_entry_point_with_a_thread_that_never_ends_exits_with_mains_code_and_output(
+    path: str, code: int
+) -> None:
+    t0 = time.monotonic()
+    res = _python(_STUCK_THREAD, path)
+    took = time.monotonic() - t0
+    assert res.returncode == code, res.stderr
+    # the output written before the exit without finalization is all there
+    assert path in (res.stdout if code == 0 else res.stderr)
+    assert took < SETTLE_BUDGET_S + 30  # the budget, then out (generous: a loaded machine)
+
+
+def test_settle_threads_waits_for_a_thread_that_ends_late() -> None:
+    t = threading.Thread(target=time.sleep, args=(0.2,), daemon=True)
+    t.start()
+    assert transport.settle_threads(30.0)
+    assert not t.is_alive()
+
+
+def test_settle_threads_gives_up_after_its_budget() -> None:
+    release = threading.Event()
+    t = threading.Thread(target=release.wait, daemon=True)
+    t.start()
+    try:
+        t0 = time.monotonic()
+        assert not transport.settle_threads(0.2)
+        assert time.monotonic() - t0 >= 0.2
+        assert t.is_alive()
+    finally:
+        release.set()
+        t.join()
+
+
+def test_settle_threads_is_false_at_once_when_a_session_was_left_open(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    release = threading.Event()
+    t = threading.Thread(target=release.wait, daemon=True)
+    t.start()
+    monkeypatch.setattr(transport, "_left_open", True)
+    try:
+        t0 = time.monotonic()
+        assert not transport.settle_threads(30.0)
+        assert time.monotonic() - t0 < 5.0  # no wait at all (generous bound)
+    finally:
+        release.set()
+        t.join()
