@@ -255,8 +255,19 @@ def settle_threads(budget_s: float) -> bool:
     if _left_open:
         return False
     deadline = time.monotonic() + budget_s
-    here = threading.current_thread()
-    for t in threading.enumerate():
-        if t is not here and t is not threading.main_thread():
-            t.join(max(0.0, deadline - time.monotonic()))
-    return all(t is here or t is threading.main_thread() for t in threading.enumerate())
+    for t in _other_threads():
+        t.join(max(0.0, deadline - time.monotonic()))
+    return not _other_threads()
+
+
+def _other_threads() -> list[threading.Thread]:
+    """The threads Python started that are still running, but this one and the main one.
+
+    A thread Python did not start (one of Zenoh's, say, that logged) is listed as a dummy
+    thread, which cannot be joined and ends with the process: it is left out."""
+    skip = (threading.current_thread(), threading.main_thread())
+    return [
+        t
+        for t in threading.enumerate()
+        if t not in skip and not isinstance(t, threading._DummyThread)
+    ]

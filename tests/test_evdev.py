@@ -341,9 +341,7 @@ def test_a_wheel_whose_device_goes_away_faults_the_core_and_zeroes_the_motors(
         motors.close()
 
 
-_HIDE_EVDEV = (
-    "import sys; sys.modules['evdev'] = None; from robotd.cli import run; run()"
-)
+_HIDE_EVDEV = "import sys; sys.modules['evdev'] = None; from robotd.cli import run; run()"
 
 
 @pytest.mark.parametrize("evdev_hidden", [False, True], ids=["as-installed", "evdev-missing"])

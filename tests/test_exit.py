@@ -120,3 +120,22 @@ def test_settle_threads_is_false_at_once_when_a_session_was_left_open(
     finally:
         release.set()
         t.join()
+
+
+def test_settle_threads_leaves_out_threads_python_did_not_start() -> None:
+    """A foreign thread that ran Python code (Zenoh's, say) is a dummy thread in
+    `threading.enumerate`; it cannot be joined and must not hold up the exit."""
+    import ctypes
+
+    seen: list[bool] = []
+
+    @ctypes.CFUNCTYPE(None)
+    def foreign() -> None:  # a thread started by C, as Rust's are
+        seen.append(isinstance(threading.current_thread(), threading._DummyThread))
+
+    libc = ctypes.CDLL(None)
+    tid = ctypes.c_ulong()
+    assert libc.pthread_create(ctypes.byref(tid), None, foreign, None) == 0
+    assert libc.pthread_join(tid, None) == 0
+    assert seen == [True]
+    assert transport.settle_threads(5.0)
