@@ -23,7 +23,7 @@ from robotd.text import clean, clean_lines
 
 __all__ = ["COMMANDS", "add_config_args", "build_parser", "main", "run"]
 
-#: Longest wait on the way out for threads still running (Zenoh's callback threads), s.
+#: Longest wait on the way out for Zenoh's callback threads to end, s.
 SETTLE_BUDGET_S = 1.0
 
 #: (name, module, one-line help), in the order ``robotd --help`` lists them.
@@ -118,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run() -> NoReturn:
     """The process's entry point (``robotd``, ``python -m robotd``): `main`, then exit.
 
-    The threads Zenoh leaves behind get up to `SETTLE_BUDGET_S` to end (see
+    The callback threads Zenoh leaves behind get up to `SETTLE_BUDGET_S` to end (see
     `robotd.transport.settle_threads`). If one is still running (a session the daemon left
     open for a peer that stopped reading), the process exits without finalizing the
     interpreter, after flushing its output, with the same exit code.

@@ -240,34 +240,33 @@ def close_within(session: Any, budget_s: float) -> bool:
 #: True once `close_within` gave up on a session: its threads may stay inside Zenoh.
 _left_open = False
 
+#: The end of a zenoh-python callback thread's name: Python names a thread after its
+#: target ("Thread-3 (pyo3-closure)"), and zenoh-python's target is a pyo3 closure
+#: (tests/test_exit.py fails if that changes).
+_ZENOH_THREAD = "(pyo3-closure)"
+
 
 def settle_threads(budget_s: float) -> bool:
-    """Wait up to `budget_s` for the threads still running; True when none is left.
+    """Wait up to `budget_s` for Zenoh's callback threads to end; True when none is left.
 
     Call it on the way out, after every session is closed. zenoh-python runs each Python
     callback (subscriber, queryable, liveliness) on a thread of its own, which ends a few
     milliseconds after its session closes; a callback declared from a daemon thread gets a
     daemon thread. A daemon thread that wakes while Python 3.11 finalizes is ended with
     ``pthread_exit``, and unwinding that through zenoh's Rust frames kills the process
-    (``FATAL: exception not rethrown`` and SIGABRT, or SIGSEGV) after a clean run. False at
-    once when `close_within` left a session open: its threads never end on their own.
+    (``FATAL: exception not rethrown`` and SIGABRT, or SIGSEGV) after a clean run. Other
+    threads are not waited for (one blocked on a hung pigpiod would only delay the exit).
+    False at once when `close_within` left a session open: its threads never end.
     """
     if _left_open:
         return False
     deadline = time.monotonic() + budget_s
-    for t in _other_threads():
+    for t in _zenoh_threads():
         t.join(max(0.0, deadline - time.monotonic()))
-    return not _other_threads()
+    return not _zenoh_threads()
 
 
-def _other_threads() -> list[threading.Thread]:
-    """The threads Python started that are still running, but this one and the main one.
-
-    A thread Python did not start (one of Zenoh's, say, that logged) is listed as a dummy
-    thread, which cannot be joined and ends with the process: it is left out."""
-    skip = (threading.current_thread(), threading.main_thread())
-    return [
-        t
-        for t in threading.enumerate()
-        if t not in skip and not isinstance(t, threading._DummyThread)
-    ]
+def _zenoh_threads() -> list[threading.Thread]:
+    """zenoh-python's callback threads still running (not this one)."""
+    here = threading.current_thread()
+    return [t for t in threading.enumerate() if t is not here and t.name.endswith(_ZENOH_THREAD)]

@@ -8,13 +8,17 @@ clean run. `robotd.cli.run` waits for such threads (`transport.settle_threads`).
 
 from __future__ import annotations
 
+import ctypes
+import json
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from robotd import transport
 from robotd.cli import SETTLE_BUDGET_S
@@ -43,11 +47,19 @@ sys.argv = ["robotd", "check-config", "config/robotd.yaml"]
 run()
 """
 
-#: A daemon thread that never ends, then `robotd check-config` through the entry point.
+#: A Zenoh callback thread that never ends (its session left open), then `robotd
+#: check-config` through the entry point.
 _STUCK_THREAD = r"""
-import sys, threading
+import json, sys, threading, zenoh
+from robotd import transport
 from robotd.cli import run
-threading.Thread(target=threading.Event().wait, daemon=True).start()
+conf = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+s = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+s.declare_subscriber("a/**", lambda sample: None)
+if sys.argv[2] == "left open":
+    transport._left_open = True  # what close_within records when it gives up
 sys.argv = ["robotd", "check-config", sys.argv[1]]
 run()
 """
@@ -72,34 +84,73 @@ def test_entry_point_waits_for_zenoh_callback_threads_to_end() -> None:
     assert "drop ran to its end" in res.stdout, res.stdout
 
 
+@pytest.mark.parametrize("session", ["open", "left open"])
 @pytest.mark.parametrize(("path", "code"), [("config/robotd.yaml", 0), ("missing.yaml", 2)])
-def test_entry_point_with_a_thread_that_never_ends_exits_with_mains_code_and_output(
-    path: str, code: int
+def test_entry_point_with_a_zenoh_thread_that_never_ends_exits_with_mains_code_and_output(
+    path: str, code: int, session: str
 ) -> None:
     t0 = time.monotonic()
-    res = _python(_STUCK_THREAD, path)
+    res = _python(_STUCK_THREAD, path, session)
     took = time.monotonic() - t0
     assert res.returncode == code, res.stderr
     # the output written before the exit without finalization is all there
     assert path in (res.stdout if code == 0 else res.stderr)
+    assert "Traceback" not in res.stderr and "FATAL" not in res.stderr, res.stderr
     assert took < SETTLE_BUDGET_S + 30  # the budget, then out (generous: a loaded machine)
 
 
-def test_settle_threads_waits_for_a_thread_that_ends_late() -> None:
-    t = threading.Thread(target=time.sleep, args=(0.2,), daemon=True)
+def _session_with_a_callback(drop: Callable[[], None]) -> None:
+    """Open a loopback session from a daemon thread, declare a subscriber whose handler's
+    `drop` runs on Zenoh's callback thread, and close the session."""
+
+    def declare() -> None:
+        conf = {
+            "mode": "peer",
+            "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+            "connect": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }
+        with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as s:
+            s.declare_subscriber("a/**", zenoh.handlers.Callback(lambda _s: None, drop))
+
+    t = threading.Thread(target=declare, daemon=True)
     t.start()
+    t.join(30)
+
+
+def test_settle_threads_waits_for_a_zenoh_callback_thread_that_ends_late() -> None:
+    done = threading.Event()
+
+    def drop() -> None:
+        time.sleep(0.2)
+        done.set()
+
+    _session_with_a_callback(drop)
     assert transport.settle_threads(30.0)
-    assert not t.is_alive()
+    assert done.is_set()
 
 
 def test_settle_threads_gives_up_after_its_budget() -> None:
+    release = threading.Event()
+    _session_with_a_callback(release.wait)  # Zenoh's callback thread stays in the drop
+    try:
+        t0 = time.monotonic()
+        assert not transport.settle_threads(0.2)
+        assert time.monotonic() - t0 >= 0.2
+    finally:
+        release.set()
+    assert transport.settle_threads(30.0)
+
+
+def test_settle_threads_does_not_wait_for_other_threads() -> None:
+    """A thread blocked on the hardware (a hung pigpiod) would only delay the exit."""
     release = threading.Event()
     t = threading.Thread(target=release.wait, daemon=True)
     t.start()
     try:
         t0 = time.monotonic()
-        assert not transport.settle_threads(0.2)
-        assert time.monotonic() - t0 >= 0.2
+        assert transport.settle_threads(30.0)
+        assert time.monotonic() - t0 < 5.0  # no wait at all (generous bound)
         assert t.is_alive()
     finally:
         release.set()
@@ -110,8 +161,7 @@ def test_settle_threads_is_false_at_once_when_a_session_was_left_open(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     release = threading.Event()
-    t = threading.Thread(target=release.wait, daemon=True)
-    t.start()
+    _session_with_a_callback(release.wait)
     monkeypatch.setattr(transport, "_left_open", True)
     try:
         t0 = time.monotonic()
@@ -119,14 +169,13 @@ def test_settle_threads_is_false_at_once_when_a_session_was_left_open(
         assert time.monotonic() - t0 < 5.0  # no wait at all (generous bound)
     finally:
         release.set()
-        t.join()
+    monkeypatch.setattr(transport, "_left_open", False)
+    assert transport.settle_threads(30.0)
 
 
 def test_settle_threads_leaves_out_threads_python_did_not_start() -> None:
     """A foreign thread that ran Python code (Zenoh's, say) is a dummy thread in
     `threading.enumerate`; it cannot be joined and must not hold up the exit."""
-    import ctypes
-
     seen: list[bool] = []
 
     @ctypes.CFUNCTYPE(None)
