@@ -9,7 +9,6 @@ clean run. `robotd.cli.run` waits for such threads (`transport.settle_threads`).
 from __future__ import annotations
 
 import ctypes
-import json
 import subprocess
 import sys
 import threading
@@ -19,26 +18,33 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from support.daemon import peer_config
 
 from robotd import transport
 from robotd.cli import SETTLE_BUDGET_S
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: The scripts' Zenoh config: a peer listening on a free loopback port, no scouting.
+_CONF = """import json, zenoh
+conf = zenoh.Config.from_json5(json.dumps({
+    "mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]}, "connect": {"endpoints": []},
+    "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}))
+"""
+
 #: A Zenoh subscriber declared from a daemon thread, whose handler's drop (run on Zenoh's
 #: callback thread when the session closes) takes 0.3 s and then prints; then `robotd
 #: check-config` through the process's entry point.
-_LATE_CALLBACK = r"""
-import json, sys, threading, time, zenoh
+_LATE_CALLBACK = (
+    _CONF
+    + r"""
+import sys, threading, time
 from robotd.cli import run
-conf = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-        "connect": {"endpoints": []},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
 def drop():
     time.sleep(0.3)
     print("drop ran to its end", flush=True)
 def declare():
-    with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as s:
+    with zenoh.open(conf) as s:
         s.declare_subscriber("a/**", zenoh.handlers.Callback(lambda sample: None, drop))
 t = threading.Thread(target=declare, daemon=True)
 t.start()
@@ -46,23 +52,24 @@ t.join()
 sys.argv = ["robotd", "check-config", "config/robotd.yaml"]
 run()
 """
+)
 
 #: A Zenoh callback thread that never ends (its session left open), then `robotd
 #: check-config` through the entry point.
-_STUCK_THREAD = r"""
-import json, sys, threading, zenoh
+_STUCK_THREAD = (
+    _CONF
+    + r"""
+import sys
 from robotd import transport
 from robotd.cli import run
-conf = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-        "connect": {"endpoints": []},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
-s = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+s = zenoh.open(conf)
 s.declare_subscriber("a/**", lambda sample: None)
 if sys.argv[2] == "left open":
     transport._left_open = True  # what close_within records when it gives up
 sys.argv = ["robotd", "check-config", sys.argv[1]]
 run()
 """
+)
 
 
 def _python(code: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -104,13 +111,7 @@ def _session_with_a_callback(drop: Callable[[], None]) -> None:
     `drop` runs on Zenoh's callback thread, and close the session."""
 
     def declare() -> None:
-        conf = {
-            "mode": "peer",
-            "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
-            "connect": {"endpoints": []},
-            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        }
-        with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as s:
+        with zenoh.open(peer_config(listen="tcp/127.0.0.1:0")) as s:
             s.declare_subscriber("a/**", zenoh.handlers.Callback(lambda _s: None, drop))
 
     t = threading.Thread(target=declare, daemon=True)
