@@ -205,6 +205,10 @@ def wait_matching(publisher: Any, timeout_s: float, poll_s: float = 0.01) -> boo
         time.sleep(poll_s)
 
 
+#: True once `close_within` gave up on a session: its threads may stay inside Zenoh.
+_left_open = False
+
+
 def close_within(session: Any, budget_s: float) -> bool:
     """Close a Zenoh session, waiting at most `budget_s`; False if it was left open.
 
@@ -236,9 +240,6 @@ def close_within(session: Any, budget_s: float) -> bool:
     )
     return False
 
-
-#: True once `close_within` gave up on a session: its threads may stay inside Zenoh.
-_left_open = False
 
 #: The end of a zenoh-python callback thread's name: Python names a thread after its
 #: target ("Thread-3 (pyo3-closure)"), and zenoh-python's target is a pyo3 closure
