@@ -48,9 +48,10 @@ def test_sigstop_1s_latches_a_stall_fault_and_the_watchdog_gap_is_measured(tmp_p
         wait_for(lambda: any(any(w.duty) for w in probe.of("wheels")), 20, "motors running")
         wait_for(lambda: any("READY=1" in m for _, m in notify.msgs), 5, "READY=1")
         time.sleep(0.5)
-        t_stop, t_stop_wall = time.monotonic(), time.time()
+        t_stop = time.monotonic()
         proc.send_signal(signal.SIGSTOP)
         time.sleep(1.0)
+        t_cont_wall = time.time()  # the daemon is stopped: a later stamp is a later period
         proc.send_signal(signal.SIGCONT)
         code = proc.wait(20)  # the trial ends by the fault: exit 1
         t_exit = time.monotonic()
@@ -93,8 +94,9 @@ def test_sigstop_1s_latches_a_stall_fault_and_the_watchdog_gap_is_measured(tmp_p
         or (f.kind == messages.FaultKind.ERROR and "no control period" in str(f.detail))
     } if fault else set()  # fmt: skip
     assert stall, statuses[-3:]
-    # every period after SIGCONT writes duty 0
-    after = [w for w in wheels if w.stamp >= t_stop_wall]
+    # every period after SIGCONT writes duty 0 (one stamped after the test read the clock
+    # for SIGSTOP but before the signal landed is a period before the stop)
+    after = [w for w in wheels if w.stamp >= t_cont_wall]
     assert after and not any(any(w.duty) for w in after), [w.duty for w in after[:3]]
     assert "Traceback" not in text
 
